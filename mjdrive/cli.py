@@ -1,0 +1,106 @@
+"""The `mjdrive` command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import mjdrive  # noqa: F401  (chooses the GL backend first)
+
+
+def _save_png(path: Path, image) -> None:
+    from PIL import Image
+
+    tmp = path.with_suffix(".tmp.png")
+    Image.fromarray(image).save(tmp)
+    os.replace(tmp, path)
+
+
+def cmd_snapshot(args) -> int:
+    """Render the three cameras, the chase view and a top-down map of a town with the car."""
+    import numpy as np
+
+    from mjdrive.route import long_route
+    from mjdrive.sensors import CameraConfig, CameraRig, RenderQuality, render_view
+    from mjdrive.world import World
+
+    quality = RenderQuality.pretty() if args.pretty else RenderQuality()
+    cams = CameraConfig(width=args.width, height=args.height)
+    world = World.from_spec(args.town, cameras=cams, quality=quality)
+    if args.town == "town01":
+        x, y, heading = long_route(world.network).start_pose(0)
+    else:  # any town: the first road lane, 30 m in
+        lane = world.network.road_lanes()[0]
+        p = lane.polyline.point_at(min(30.0, lane.length / 2))
+        x, y, heading = float(p[0]), float(p[1]), lane.polyline.heading_at(0)
+    world.place_car(x, y, heading)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rig = CameraRig(world.model, cams)
+    images = rig.render(world.data)
+    rig.close()
+    written = []
+    for name, img in zip(("left", "center", "right"), images):
+        written.append(out / f"camera_{name}.png")
+        _save_png(written[-1], img)
+    written.append(out / "cameras.png")
+    _save_png(written[-1], np.concatenate(list(images), axis=1))
+    written.append(out / "chase.png")
+    _save_png(written[-1], render_view(world.model, world.data, 960, 540, "chase"))
+    written.append(out / "top_down_car.png")
+    _save_png(written[-1], render_view(world.model, world.data, 800, 800, top_down=(x, y + 25, 80)))
+    xmin, ymin, xmax, ymax = world.network.bounds
+    written.append(out / "top_down_town.png")
+    extent = max(xmax - xmin, ymax - ymin)
+    _save_png(written[-1], render_view(world.model, world.data, 960, 960,
+                                       top_down=((xmin + xmax) / 2, (ymin + ymax) / 2, extent * 1.25)))
+    print(f"town {args.town}: car at ({x:.1f}, {y:.1f}) heading {math.degrees(heading):.0f} deg")
+    for p in written:
+        print(f"wrote {p}")
+    return 0
+
+
+def cmd_tasks(args) -> int:
+    import mjdrive.tasks
+    from mjdrive.gym import IDS
+
+    print(json.dumps({"dm_control": list(mjdrive.tasks.ALL_TASKS), "gymnasium": list(IDS)}, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mjdrive", description=__doc__ or "mjdrive")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("snapshot", help="render the cameras and a top-down view of a town")
+    p.add_argument("--town", default="town01")
+    p.add_argument("--out", default="out/snapshot")
+    p.add_argument("--width", type=int, default=256)
+    p.add_argument("--height", type=int, default=144)
+    p.add_argument("--pretty", action="store_true", help="shadows and MSAA (slow on a CPU)")
+    p.set_defaults(func=cmd_snapshot)
+
+    p = sub.add_parser("tasks", help="list the registered tasks")
+    p.set_defaults(func=cmd_tasks)
+
+    from mjdrive import commands  # the data, evaluation and training commands
+
+    commands.add_subcommands(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (KeyError, ValueError, FileNotFoundError, RuntimeError) as exc:
+        print(f"mjdrive {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

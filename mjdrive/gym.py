@@ -1,0 +1,98 @@
+"""gymnasium adapter: `gymnasium.make("mjdrive/ShortRoute-v0")` after `import mjdrive`.
+
+A thin adapter over the dm_control tasks (shimmy's generic one renders through dm_control's
+own contexts and flattens nothing we need, so ours stays 60 lines): Dict observation space from
+the dm_env specs, Box action space, `terminated` at infractions / route completion (discount 0),
+`info` with the infractions and scores, and `render_mode="rgb_array"` (chase camera, or
+`render_camera="top_down"`).
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+IDS = {"mjdrive/ShortRoute-v0": "short_route", "mjdrive/LongRoute-v0": "long_route",
+       "mjdrive/RandomRoute-v0": "random_route"}
+
+
+def _space(spec):
+    dtype = np.dtype(spec.dtype)
+    if dtype == np.uint8:
+        return spaces.Box(0, 255, spec.shape, np.uint8)
+    low = getattr(spec, "minimum", -np.inf)
+    high = getattr(spec, "maximum", np.inf)
+    return spaces.Box(np.broadcast_to(low, spec.shape).astype(dtype),
+                      np.broadcast_to(high, spec.shape).astype(dtype), spec.shape, dtype)
+
+
+class MjDriveEnv(gymnasium.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, task: str = "short_route", render_mode: str | None = None,
+                 render_size: tuple[int, int] = (480, 320), render_camera: str = "chase", **task_kwargs):
+        import mjdrive.tasks
+
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.task_name, self.task_kwargs = task, task_kwargs
+        self.dm_env = mjdrive.tasks.load(task, **task_kwargs)
+        self.render_mode, self.render_size, self.render_camera = render_mode, render_size, render_camera
+        self.observation_space = spaces.Dict({k: _space(s) for k, s in self.dm_env.observation_spec().items()})
+        a = self.dm_env.action_spec()
+        self.action_space = spaces.Box(a.minimum.astype(np.float32), a.maximum.astype(np.float32), a.shape, np.float32)
+        self._renderer = None
+
+    def _obs(self, timestep):
+        return {k: np.asarray(v, dtype=self.observation_space[k].dtype) for k, v in timestep.observation.items()}
+
+    def _info(self):
+        task = self.dm_env.task
+        return {"status": task.status, "infractions": [i.to_dict() for i in task.infractions],
+                "crossed": task.tracker.crossed, "route": task.route.name}
+
+    def reset(self, *, seed: int | None = None, options=None):
+        super().reset(seed=seed)
+        if seed is not None:  # reseeds the task's start and route draws
+            self.dm_env.task._random = np.random.RandomState(seed)
+        return self._obs(self.dm_env.reset()), self._info()
+
+    def step(self, action):
+        ts = self.dm_env.step(action)
+        terminated = bool(ts.last() and ts.discount == 0.0)
+        truncated = bool(ts.last() and not terminated)
+        return self._obs(ts), float(ts.reward), terminated, truncated, self._info()
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        import mujoco
+
+        world = self.dm_env.task.world
+        w, h = self.render_size
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(world.model, height=h, width=w)
+            self._option = mujoco.MjvOption()
+            self._option.geomgroup[:] = [1, 1, 1, 0, 0, 0]
+        if self.render_camera == "top_down":
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+            cam.lookat[:] = [*world.position[:2], 0.0]
+            cam.distance, cam.elevation, cam.azimuth = 60.0, -90.0, 90.0
+            self._renderer.update_scene(world.data, camera=cam, scene_option=self._option)
+        else:
+            self._renderer.update_scene(world.data, camera="chase", scene_option=self._option)
+        return self._renderer.render()
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def register_envs():
+    for env_id, task in IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(env_id, entry_point="mjdrive.gym:MjDriveEnv", kwargs={"task": task},
+                               disable_env_checker=False)

@@ -1,0 +1,112 @@
+"""Infraction detectors: collision, lane invasion, off-road, route deviation, blocked, timeout.
+
+Each detector reads the world (car pose, contacts) and the route progress, and reports
+Infraction records with kind, time and position. All geometry comes from the RoadNetwork.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from mjdrive.route import ProgressTracker, Route
+
+COLLISION_LAYOUT = "collision_layout"  # buildings, curbs, anything static
+LANE_INVASION = "lane_invasion"
+OFF_ROAD = "off_road"
+ROUTE_DEVIATION = "route_deviation"
+AGENT_BLOCKED = "agent_blocked"
+ROUTE_TIMEOUT = "route_timeout"
+PHYSICS_DIVERGENCE = "physics_divergence"
+KINDS = (COLLISION_LAYOUT, LANE_INVASION, OFF_ROAD, ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT,
+         PHYSICS_DIVERGENCE)
+
+
+@dataclasses.dataclass
+class Infraction:
+    kind: str
+    step: int
+    time: float
+    position: tuple[float, float]
+    detail: str = ""
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "step": self.step, "time": round(self.time, 3),
+                "position": [round(float(self.position[0]), 3), round(float(self.position[1]), 3)],
+                "detail": self.detail}
+
+
+@dataclasses.dataclass(frozen=True)
+class InfractionConfig:
+    """Thresholds of the detectors (CARLA leaderboard values where one exists)."""
+
+    max_deviation: float = 30.0
+    """Distance from the route, metres, beyond which the route is failed (CARLA: 30 m)."""
+    blocked_speed: float = 0.1
+    """Speed, m/s, under which the agent counts as standing still (CARLA: 0.1 m/s)."""
+    blocked_time: float = 30.0
+    """Seconds standing still before the agent is blocked (CARLA: 180 s, for minutes-long
+    routes; the paper's short route takes ~25 s)."""
+    timeout_per_metre: float = 0.8
+    """Route time limit: this many seconds per metre of route... (CARLA 1.0: 0.8 s/m)"""
+    timeout_offset: float = 5.0
+    """...plus this many seconds (CARLA 1.0: 5 s)."""
+    lane_margin: float = 0.0
+    """Extra lateral slack, metres, beyond the lane edge before a lane invasion is called."""
+
+    def time_limit(self, route: Route) -> float:
+        return self.timeout_per_metre * route.length + self.timeout_offset
+
+
+class InfractionMonitor:
+    def __init__(self, route: Route, network, config: InfractionConfig = InfractionConfig()):
+        self.route, self.network, self.config = route, network, config
+        self.lane_half_width = network.spec.lane_width / 2 + config.lane_margin
+        self.time_limit = config.time_limit(route)
+        self.reset(0.0)
+
+    def reset(self, start_time: float):
+        self.start_time = start_time
+        self.still_since = start_time
+
+    def _lane_invasion(self, corners, tracker: ProgressTracker) -> bool:
+        # Inside junctions there are no markings: turning along the route is no invasion.
+        for c in corners:
+            if self.network.junction_at(c) is not None:
+                continue
+            _, r = tracker.project(c)
+            if abs(r) > self.lane_half_width:
+                return True
+        return False
+
+    def check(self, world, tracker: ProgressTracker, step: int, time: float) -> list[Infraction]:
+        pos = world.position[:2]
+        here = (float(pos[0]), float(pos[1]))
+        found = []
+
+        def add(kind, where=here, detail=""):
+            found.append(Infraction(kind, step, time, (float(where[0]), float(where[1])), detail))
+
+        if world.is_unstable():
+            add(PHYSICS_DIVERGENCE, detail="non-finite or exploding state")
+            return found
+        contacts = world.static_contacts()
+        if contacts:
+            kind, where = contacts[0]
+            add(COLLISION_LAYOUT, where[:2], detail=kind)
+        corners = world.corners()
+        in_junction = self.network.junction_at(pos) is not None
+        if not in_junction and self._lane_invasion(corners, tracker):
+            add(LANE_INVASION)
+        if not all(self.network.is_drivable(c) for c in corners):
+            add(OFF_ROAD)
+        if abs(tracker.lateral) > self.config.max_deviation:
+            add(ROUTE_DEVIATION, detail=f"{abs(tracker.lateral):.1f} m from the route")
+        if abs(world.forward_speed) >= self.config.blocked_speed:
+            self.still_since = time
+        elif time - self.still_since >= self.config.blocked_time:
+            add(AGENT_BLOCKED, detail=f"below {self.config.blocked_speed} m/s for {self.config.blocked_time} s")
+        if time - self.start_time >= self.time_limit:
+            add(ROUTE_TIMEOUT, detail=f"limit {self.time_limit:.0f} s")
+        return found

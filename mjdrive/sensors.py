@@ -1,0 +1,189 @@
+"""Sensors: the frontal camera rig and its off-screen renderer, speed and GPS."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from mjdrive._gl import rendering_error
+
+CAMERA_NAMES = ("cam_left", "cam_center", "cam_right")
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    """The three frontal cameras (left, centre, right), as in the paper's authors' code."""
+
+    width: int = 256
+    """Image width in pixels (the paper: 256)."""
+    height: int = 144
+    """Image height in pixels (the paper: 144)."""
+    yaws_deg: tuple[float, float, float] = (45.0, 0.0, -45.0)
+    """Yaw of the left, centre and right camera, degrees, positive to the left (CARLA's
+    -45/0/+45 with its clockwise-positive yaw)."""
+    fov_deg: float = 90.0
+    """Horizontal field of view, degrees (CARLA's convention; MuJoCo's fovy is derived)."""
+    mount: tuple[float, float, float] = (1.0, 0.0, 1.25)
+    """Camera position in the car frame (x forward, z up from axle height), near the windscreen."""
+    pitch_deg: float = -2.0
+    """Downward tilt of every camera, degrees (negative looks down)."""
+
+    def __post_init__(self):
+        if self.width < 8 or self.height < 8:
+            raise ValueError(f"camera size must be at least 8x8, got {self.width}x{self.height}")
+        if not 1.0 < self.fov_deg < 179.0:
+            raise ValueError(f"fov_deg must be in (1, 179), got {self.fov_deg}")
+
+    @property
+    def fovy_deg(self) -> float:
+        half = math.radians(self.fov_deg) / 2
+        return math.degrees(2 * math.atan(math.tan(half) * self.height / self.width))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "CameraConfig":
+        data = dict(data)
+        data["yaws_deg"] = tuple(data["yaws_deg"])
+        data["mount"] = tuple(data["mount"])
+        return cls(**data)
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderQuality:
+    """Visual quality. The defaults are chosen for speed on a CPU rasteriser (llvmpipe):
+    shadows and multisampling multiply frame cost by ~40 there."""
+
+    shadow_size: int = 0
+    """Shadow map size; 0 disables shadows. 4096 is MuJoCo's default."""
+    multisamples: int = 0
+    """Off-screen MSAA samples; 0 disables. 4 is MuJoCo's default."""
+
+    @classmethod
+    def pretty(cls) -> "RenderQuality":
+        """MuJoCo's default look, for pictures rather than training."""
+        return cls(shadow_size=4096, multisamples=4)
+
+
+def camera_xml(config: CameraConfig) -> list[str]:
+    """MJCF <camera> elements for the rig, to be placed in the car body."""
+    out = []
+    px, py, pz = config.mount
+    pitch = math.radians(config.pitch_deg)
+    for name, yaw_deg in zip(CAMERA_NAMES, config.yaws_deg):
+        yaw = math.radians(yaw_deg)
+        fwd = np.array([math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch), math.sin(pitch)])
+        right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+        up = np.cross(right, fwd)
+        out.append(
+            f'<camera name="{name}" pos="{px:.3f} {py:.3f} {pz:.3f}" fovy="{config.fovy_deg:.4f}" '
+            f'xyaxes="{right[0]:.6f} {right[1]:.6f} {right[2]:.6f} {up[0]:.6f} {up[1]:.6f} {up[2]:.6f}"/>'
+        )
+    # chase camera, for pictures and rerun (not part of the observation)
+    out.append('<camera name="chase" pos="-9 0 4.5" xyaxes="0 -1 0 0.42 0 0.91" fovy="60"/>')
+    return out
+
+
+class CameraRig:
+    """Renders the three frontal cameras with one off-screen context.
+
+    One mujoco.Renderer serves all three views: the scene is rebuilt per camera (cheap, few
+    geoms thanks to merged meshes) and the pixels are read into a preallocated array.
+    """
+
+    def __init__(self, model, config: CameraConfig):
+        import mujoco
+
+        self.config = config
+        try:
+            self.renderer = mujoco.Renderer(model, height=config.height, width=config.width)
+        except Exception as exc:  # any backend failure: missing library, no device...
+            raise rendering_error(exc) from exc
+        self.model = model
+        self.camera_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, n) for n in CAMERA_NAMES]
+        self._scene_option = mujoco.MjvOption()
+        self._scene_option.geomgroup[:] = [1, 1, 1, 0, 0, 0]  # group 3 = collision boxes
+        self.culler = ChunkCuller(model, config)
+
+    def render(self, data) -> np.ndarray:
+        """(3, H, W, 3) uint8: left, centre, right."""
+        out = np.empty((3, self.config.height, self.config.width, 3), dtype=np.uint8)
+        for k, cam in enumerate(self.camera_ids):
+            self.culler.apply(self.model, data, cam)
+            self.renderer.update_scene(data, camera=cam, scene_option=self._scene_option)
+            self.renderer.render(out=out[k])
+        self.culler.restore(self.model)
+        return out
+
+    def close(self):
+        self.renderer.close()
+
+
+class ChunkCuller:
+    """Hides building chunks outside a camera's horizontal view or beyond `max_range`.
+
+    On a CPU rasteriser every vertex of every drawn mesh costs time even when it is clipped
+    away; a side camera sees about a third of the town. Only visibility groups change (they play
+    no part in physics), and they are restored after rendering.
+    """
+
+    HIDDEN_GROUP = 5
+
+    def __init__(self, model, config: CameraConfig, max_range: float = 600.0):
+        import mujoco
+
+        from mjdrive.town.mjcf import CHUNK_PREFIX
+
+        names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(model.ngeom)]
+        self.ids = np.array([g for g, n in enumerate(names) if n.startswith(CHUNK_PREFIX)], dtype=int)
+        self.centres = model.geom_pos[self.ids, :2].copy()  # static world geoms: pos is the pose
+        self.radii = model.geom_rbound[self.ids].copy()
+        self.groups = model.geom_group[self.ids].copy()
+        # half of the horizontal field of view, plus a margin for pitch and roll
+        self.half_fov = math.radians(config.fov_deg) / 2 + math.radians(8.0)
+        self.max_range = max_range
+
+    def apply(self, model, data, camera_id: int):
+        if not len(self.ids):
+            return
+        pos = data.cam_xpos[camera_id, :2]
+        fwd = -data.cam_xmat[camera_id].reshape(3, 3)[:2, 2]  # cameras look along their -z
+        v = self.centres - pos
+        dist = np.linalg.norm(v, axis=1)
+        angle = np.abs(np.arctan2(fwd[0] * v[:, 1] - fwd[1] * v[:, 0], v @ fwd))
+        slack = np.arcsin(np.clip(self.radii / np.maximum(dist, 1e-6), 0.0, 1.0))
+        visible = (dist <= self.radii) | ((angle - slack < self.half_fov) & (dist - self.radii < self.max_range))
+        model.geom_group[self.ids] = np.where(visible, self.groups, self.HIDDEN_GROUP)
+
+    def restore(self, model):
+        model.geom_group[self.ids] = self.groups
+
+
+def render_view(model, data, width: int, height: int, camera="chase", top_down=None) -> np.ndarray:
+    """A single picture from a named camera, or a top-down view when `top_down` is
+    (centre_x, centre_y, distance). Creates and frees its own context."""
+    import mujoco
+
+    try:
+        renderer = mujoco.Renderer(model, height=height, width=width)
+    except Exception as exc:
+        raise rendering_error(exc) from exc
+    option = mujoco.MjvOption()
+    option.geomgroup[:] = [1, 1, 1, 0, 0, 0]
+    try:
+        if top_down is not None:
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+            cam.lookat[:] = [top_down[0], top_down[1], 0.0]
+            cam.distance = top_down[2]
+            cam.elevation = -90.0
+            cam.azimuth = 90.0
+            renderer.update_scene(data, camera=cam, scene_option=option)
+        else:
+            renderer.update_scene(data, camera=camera, scene_option=option)
+        return renderer.render()
+    finally:
+        renderer.close()

@@ -1,0 +1,216 @@
+"""The route-following task: drive a route through the town without a mistake.
+
+Observation (dict): `cameras` uint8 (3, H, W, 3) left/centre/right, `speed` (1,) m/s, `target`
+(2,) next sparse point in the car frame (x forward, y left, metres), `command` (6,) one-hot
+RoadOption. Action: [steer in [-1, 1], throttle in [0, 1]] (+ brake in [0, 1] with
+`brake=True`); out-of-range values are clipped, non-finite ones raise ValueError.
+Reward: dense points newly crossed this step (the paper's score increment). The episode ends
+(discount 0) at the first infraction or when the route is completed.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import dm_env
+import numpy as np
+from dm_control import mujoco as dm_mujoco
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_env import specs
+
+from mjdrive.car import Controls
+from mjdrive.infractions import PHYSICS_DIVERGENCE, Infraction, InfractionConfig, InfractionMonitor
+from mjdrive.route import ProgressTracker, RoadOption, Route
+from mjdrive.scoring import EpisodeRecord
+from mjdrive.sensors import CameraConfig, CameraRig
+from mjdrive.world import SUBSTEPS, World
+
+EVALUATION = "evaluation"
+TRAINING = "training"
+RESTART_AT_INFRACTION = 0.9  # training mode: chance to restart where the last infraction was
+
+
+class RouteTask(base.Task):
+    """Follow one route, or a route drawn per episode by `route_fn(random_state)`."""
+
+    def __init__(self, network, route: Route | None = None, route_fn=None, cameras: CameraConfig | None = CameraConfig(),
+                 mode: str = EVALUATION, brake: bool = False,
+                 infraction_config: InfractionConfig = InfractionConfig(), random=None):
+        if mode not in (EVALUATION, TRAINING):
+            raise ValueError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
+        if (route is None) == (route_fn is None):
+            raise ValueError("give exactly one of route and route_fn")
+        super().__init__(random=random)
+        self.network = network
+        self.route = route
+        self._route_fn = route_fn
+        self.cameras = cameras
+        self.mode = mode
+        self.brake = brake
+        self.infraction_config = infraction_config
+        self.world: World | None = None
+        self.rig: CameraRig | None = None
+        self._restart_index: int | None = None
+        self.record: EpisodeRecord | None = None
+        self._last_obs = None
+        if route is not None:
+            self._set_route(route)
+
+    # -- episode set-up ------------------------------------------------------------------------
+    def _set_route(self, route: Route):
+        self.route = route
+        self.tracker = ProgressTracker(route)
+        self.monitor = InfractionMonitor(route, self.network, self.infraction_config)
+
+    def _bind(self, physics):
+        if self.world is None or self.world.model is not physics.model.ptr:
+            self.world = World(physics.model.ptr, physics.data.ptr, self.network)
+            if self.cameras is not None:
+                if self.rig is not None:
+                    self.rig.close()
+                self.rig = CameraRig(physics.model.ptr, self.cameras)
+
+    def initialize_episode(self, physics):
+        """Place the car: at the route start in evaluation; in training where the last
+        infraction happened (90%) or at a random dense point (10%)."""
+        self._bind(physics)
+        if self._route_fn is not None:
+            self._set_route(self._route_fn(self.random))
+        start = 0
+        if self.mode == TRAINING:
+            if self._restart_index is not None and self.random.uniform() < RESTART_AT_INFRACTION:
+                start = self._restart_index
+            else:
+                start = int(self.random.randint(0, self.route.n_dense - 1))
+        self._restart_index = None
+        x, y, heading = self.route.start_pose(start)
+        self.world.place_car(x, y, heading)
+        physics.data.time = 0.0
+        self.tracker.reset(start)
+        self.monitor.reset(0.0)
+        self.step_count = 0
+        self.infractions: list[Infraction] = []
+        self.new_points = 0
+        self._positions = [self.world.position[:2].copy()]
+        self._times = [0.0]
+        self.record = EpisodeRecord(self.route, np.array(self._positions), np.array(self._times),
+                                    self.infractions, start_index=start)
+
+    # -- specs ---------------------------------------------------------------------------------
+    def action_spec(self, physics):
+        if self.brake:
+            return specs.BoundedArray((3,), np.float64, [-1, 0, 0], [1, 1, 1], name="steer_throttle_brake")
+        return specs.BoundedArray((2,), np.float64, [-1, 0], [1, 1], name="steer_throttle")
+
+    def observation_spec(self, physics):
+        obs = collections.OrderedDict()
+        if self.cameras is not None:
+            c = self.cameras
+            obs["cameras"] = specs.Array((3, c.height, c.width, 3), np.uint8, name="cameras")
+        obs["speed"] = specs.Array((1,), np.float32, name="speed")
+        obs["target"] = specs.Array((2,), np.float32, name="target")
+        obs["command"] = specs.BoundedArray((len(RoadOption),), np.float32, 0.0, 1.0, name="command")
+        return obs
+
+    # -- stepping ------------------------------------------------------------------------------
+    def before_step(self, action, physics):
+        self.world.apply(Controls.from_array(action, allow_brake=self.brake))
+
+    def after_step(self, physics):
+        self.step_count += 1
+        pos = self.world.position[:2].copy()
+        t = float(physics.data.time)
+        found = self.monitor.check(self.world, self.tracker, self.step_count, t)
+        if found:
+            self.new_points = 0  # points reached by the step of a mistake do not count
+            self.tracker.project(pos)
+        else:
+            self.new_points = self.tracker.update(pos)
+        self._log_step(pos, t, found)
+
+    def _log_step(self, pos, t, found):
+        self.infractions.extend(found)
+        if found:
+            self._restart_index = min(self.tracker.crossed, self.route.n_dense - 1)
+        self._positions.append(pos)
+        self._times.append(t)
+        self.record.positions = np.array(self._positions)
+        self.record.times = np.array(self._times)
+
+    def diverged(self, physics):
+        """The physics blew up this step: end the episode with a reason instead of raising."""
+        self.step_count += 1
+        inf = Infraction(PHYSICS_DIVERGENCE, self.step_count, float(self._times[-1]),
+                         tuple(self._positions[-1]), "MuJoCo reported an unstable simulation")
+        self.new_points = 0
+        self._log_step(self._positions[-1], self._times[-1], [inf])
+
+    def get_observation(self, physics):
+        w = self.world
+        obs = collections.OrderedDict()
+        if self.rig is not None:
+            obs["cameras"] = self.rig.render(physics.data.ptr)
+        obs["speed"] = np.array([w.forward_speed], dtype=np.float32)
+        target = self.route.sparse[self.tracker.next_target()]
+        d = target - w.position[:2]
+        h = w.heading
+        obs["target"] = np.array([d[0] * math.cos(h) + d[1] * math.sin(h),
+                                  -d[0] * math.sin(h) + d[1] * math.cos(h)], dtype=np.float32)
+        cmd = np.zeros(len(RoadOption), dtype=np.float32)
+        cmd[int(self.tracker.command())] = 1.0
+        obs["command"] = cmd
+        self._last_obs = obs
+        return obs
+
+    def get_reward(self, physics):
+        return float(self.new_points)
+
+    def get_termination(self, physics):
+        if self.infractions or self.tracker.done:
+            return 0.0
+        return None
+
+    @property
+    def status(self) -> str:
+        if self.tracker.done and not self.infractions:
+            return "completed"
+        if self.infractions:
+            return "failed: " + self.infractions[0].kind
+        return "running"
+
+
+class RouteEnvironment(control.Environment):
+    """dm_control's Environment, except that a physics divergence ends the episode with the
+    infraction `physics_divergence` instead of raising PhysicsError."""
+
+    def step(self, action):
+        if self._reset_next_step:
+            self._reset_next_step = False
+            return self.reset()
+        self._task.before_step(action, self._physics)
+        try:
+            self._physics.step(self._n_sub_steps)
+            diverged = self._task.world.is_unstable()
+        except control.PhysicsError:
+            diverged = True
+        if diverged:
+            self._task.diverged(self._physics)
+            self._reset_next_step = True
+            return dm_env.TimeStep(dm_env.StepType.LAST, 0.0, 0.0, self._task._last_obs)
+        self._task.after_step(self._physics)
+        reward = self._task.get_reward(self._physics)
+        observation = self._task.get_observation(self._physics)
+        self._step_count += 1
+        discount = self._task.get_termination(self._physics)
+        if discount is not None:
+            self._reset_next_step = True
+            return dm_env.TimeStep(dm_env.StepType.LAST, reward, discount, observation)
+        return dm_env.TimeStep(dm_env.StepType.MID, reward, 1.0, observation)
+
+
+def make_environment(xml: str, task: RouteTask) -> RouteEnvironment:
+    physics = dm_mujoco.Physics.from_xml_string(xml)
+    # the task's own route timeout ends episodes; no dm_control step limit on top
+    return RouteEnvironment(physics, task, time_limit=float("inf"), n_sub_steps=SUBSTEPS)

@@ -1,0 +1,82 @@
+import math
+
+import numpy as np
+import pytest
+
+from mjdrive.town import RoadNetwork, TownSpec, get_town
+from mjdrive.town.mjcf import generate_buildings
+from mjdrive.world import World, build_world_xml
+
+
+def test_same_spec_same_mjcf_and_seed_changes_it():
+    spec = get_town("town02")
+    assert build_world_xml(spec) == build_world_xml(TownSpec(**spec.to_dict()))
+    other = TownSpec(**{**spec.to_dict(), "seed": spec.seed + 1})
+    assert build_world_xml(other) != build_world_xml(spec)
+
+
+def test_bad_spec_is_refused_with_the_fix():
+    with pytest.raises(ValueError, match="block_length"):
+        TownSpec(block_length=10.0)
+    with pytest.raises(KeyError, match="town01"):
+        get_town("no_such_town")
+
+
+def test_intersections_are_four_way_and_t(town01):
+    degrees = {n: len(town01.neighbours(n)) for n in town01.nodes}
+    assert 4 in degrees.values() and 3 in degrees.values()
+
+
+def test_lane_local_coordinates(town01):
+    lane = town01.lanes[town01.road_lane_id((3, 0), (3, 1), 0)]  # northbound, east half
+    x = 1200 + 1.75 + 0.5  # half a metre right of the lane centre
+    s, r, err = lane.local_coordinates((x, 100.0), heading=math.pi / 2 + 0.1)
+    assert s == pytest.approx(100.0 - town01.spec.junction_half_size)
+    assert r == pytest.approx(-0.5)
+    assert err == pytest.approx(0.1)
+
+
+def test_lane_and_drivable_queries(town01):
+    assert town01.lane_at((1201.0, 100.0)).id == town01.road_lane_id((3, 0), (3, 1), 0)
+    assert town01.lane_at((1199.0, 100.0)).id == town01.road_lane_id((3, 1), (3, 0), 0)
+    assert town01.lane_at((1200.0, 400.0)) is None and town01.junction_at((1200.0, 400.0)) == (3, 1)
+    assert town01.is_drivable((1201.0, 100.0))
+    assert not town01.is_drivable((1210.0, 100.0))  # on the sidewalk
+    assert not town01.is_drivable((600.0, 600.0))  # inside a block
+
+
+def test_junction_connectors_and_successors(town01):
+    lane = town01.lanes[town01.road_lane_id((1, 1), (1, 2), 0)]
+    turns = sorted(town01.lanes[s].turn for s in lane.successors)
+    assert turns == ["left", "right", "straight"]
+    path = town01.shortest_path(lane.id, town01.road_lane_id((1, 2), (0, 2), 0))
+    assert town01.lanes[path[1]].turn == "left"
+
+
+def test_two_lane_towns_connect_lanes():
+    net = RoadNetwork(TownSpec(seed=3, grid=(3, 3), block_length=150.0, lanes_per_direction=2))
+    lane = net.lanes[net.road_lane_id((1, 0), (1, 1), 1)]
+    assert lane.left == net.road_lane_id((1, 0), (1, 1), 0)
+    assert any(net.lanes[s].turn == "right" for s in lane.successors)
+
+
+def test_buildings_stay_off_the_roads(town01):
+    buildings = generate_buildings(town01)
+    assert len(buildings) > 200
+    rng = np.random.default_rng(0)
+    for b in rng.choice(len(buildings), 100, replace=False):
+        lo, hi = buildings[b].lo, buildings[b].hi
+        for p in ((lo[0], lo[1]), (hi[0], hi[1]), ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2)):
+            assert not town01.is_drivable(p)
+
+
+def test_static_geometry_is_merged():
+    world = World.from_spec("town01")
+    m = world.model
+    import mujoco
+
+    visual = [g for g in range(m.ngeom) if m.geom_contype[g] == 0 and m.geom_group[g] < 3]
+    collision = [g for g in range(m.ngeom) if m.geom_group[g] == 3]
+    # few draw calls whatever the number of buildings; real boxes for collisions
+    assert len(visual) < 200 < len(collision)
+    assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_MESH, "markings") >= 0
