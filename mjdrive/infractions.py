@@ -72,13 +72,10 @@ class InfractionMonitor:
 
     def _lane_invasion(self, corners, tracker: ProgressTracker) -> bool:
         # Inside junctions there are no markings: turning along the route is no invasion.
-        for c in corners:
-            if self.network.junction_at(c) is not None:
-                continue
-            _, r = tracker.project(c)
-            if abs(r) > self.lane_half_width:
-                return True
-        return False
+        outside = [c for c in corners if self.network.junction_at(c) is None]
+        if not outside:
+            return False
+        return bool(np.any(np.abs(tracker.lateral_offsets(outside)) > self.lane_half_width))
 
     def check(self, world, tracker: ProgressTracker, step: int, time: float) -> list[Infraction]:
         pos = world.position[:2]

@@ -242,13 +242,20 @@ class ProgressTracker:
         self.s = float(self.route.dense_s[start_index])
         self.lateral = 0.0
 
-    def project(self, position):
-        """(s, r) of a position, searched near the current progress."""
+    def _window(self) -> slice:
         ps = self.route.path.s
         lo = max(0, int(np.searchsorted(ps, self.s - self.window[0])) - 1)
         hi = min(len(ps) - 1, int(np.searchsorted(ps, self.s + self.window[1])) + 1)
-        s, r, _ = self.route.path.local_coordinates(position, slice(lo, max(hi, lo + 1)))
+        return slice(lo, max(hi, lo + 1))
+
+    def project(self, position):
+        """(s, r) of a position, searched near the current progress."""
+        s, r, _ = self.route.path.local_coordinates(position, self._window())
         return s, r
+
+    def lateral_offsets(self, points) -> np.ndarray:
+        """Signed lateral offsets of several points from the route near the current progress."""
+        return self.route.path.lateral_offsets(points, self._window())
 
     def update(self, position) -> int:
         """Feed one position; returns the number of dense points newly crossed."""

@@ -53,7 +53,6 @@ class RouteTask(base.Task):
         self.world: World | None = None
         self.rig: CameraRig | None = None
         self._restart_index: int | None = None
-        self.record: EpisodeRecord | None = None
         self._last_obs = None
         if route is not None:
             self._set_route(route)
@@ -74,16 +73,17 @@ class RouteTask(base.Task):
 
     def initialize_episode(self, physics):
         """Place the car: at the route start in evaluation; in training where the last
-        infraction happened (90%) or at a random dense point (10%)."""
+        infraction happened (90%, on the same route) or at a random dense point (10%, on a
+        newly drawn route for random_route)."""
         self._bind(physics)
-        if self._route_fn is not None:
-            self._set_route(self._route_fn(self.random))
-        start = 0
-        if self.mode == TRAINING:
-            if self._restart_index is not None and self.random.uniform() < RESTART_AT_INFRACTION:
-                start = self._restart_index
-            else:
-                start = int(self.random.randint(0, self.route.n_dense - 1))
+        restart = (self.mode == TRAINING and self._restart_index is not None
+                   and self.random.uniform() < RESTART_AT_INFRACTION)
+        if restart:  # same route, where the mistake was
+            start = self._restart_index
+        else:
+            if self._route_fn is not None:
+                self._set_route(self._route_fn(self.random))
+            start = int(self.random.randint(0, self.route.n_dense - 1)) if self.mode == TRAINING else 0
         self._restart_index = None
         x, y, heading = self.route.start_pose(start)
         self.world.place_car(x, y, heading)
@@ -95,8 +95,7 @@ class RouteTask(base.Task):
         self.new_points = 0
         self._positions = [self.world.position[:2].copy()]
         self._times = [0.0]
-        self.record = EpisodeRecord(self.route, np.array(self._positions), np.array(self._times),
-                                    self.infractions, start_index=start)
+        self._start_index = start
 
     # -- specs ---------------------------------------------------------------------------------
     def action_spec(self, physics):
@@ -136,8 +135,14 @@ class RouteTask(base.Task):
             self._restart_index = min(self.tracker.crossed, self.route.n_dense - 1)
         self._positions.append(pos)
         self._times.append(t)
-        self.record.positions = np.array(self._positions)
-        self.record.times = np.array(self._times)
+
+    @property
+    def record(self) -> EpisodeRecord | None:
+        """The episode so far: route, positions (row k after step k), times, infractions."""
+        if not hasattr(self, "_positions"):
+            return None
+        return EpisodeRecord(self.route, np.array(self._positions), np.array(self._times),
+                             list(self.infractions), start_index=self._start_index)
 
     def diverged(self, physics):
         """The physics blew up this step: end the episode with a reason instead of raising."""

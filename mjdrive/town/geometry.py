@@ -45,6 +45,19 @@ class Polyline:
         r = float(np.sqrt(dist2[i])) * (1.0 if cross >= 0 else -1.0)
         return float(self.s[lo + i] + t[i]), r, lo + i
 
+    def lateral_offsets(self, points, segments: slice | None = None) -> np.ndarray:
+        """Signed distance (left > 0) of each of (K, 2) points to the closest segment."""
+        p = np.asarray(points, dtype=np.float64)[:, None, :2]
+        seg = slice(None) if segments is None else segments
+        a, d, ln = self.points[:-1][seg], self.seg_dir[seg], self.seg_len[seg]
+        rel = p - a[None]
+        t = np.clip(np.einsum("kij,ij->ki", rel, d), 0.0, ln)
+        dist2 = np.sum((rel - d[None] * t[..., None]) ** 2, axis=-1)
+        i = np.argmin(dist2, axis=1)
+        k = np.arange(len(i))
+        cross = d[i, 0] * rel[k, i, 1] - d[i, 1] * rel[k, i, 0]
+        return np.sqrt(dist2[k, i]) * np.where(cross >= 0, 1.0, -1.0)
+
     def heading_at(self, s: float) -> float:
         i = int(np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.seg_len) - 1))
         return float(self.headings[i])

@@ -1,0 +1,137 @@
+"""Properties every registered task must have (dm_control style: one parametrized suite)."""
+
+import dm_env
+import numpy as np
+import pytest
+from dm_env import test_utils
+
+import mjdrive.tasks
+from mjdrive.tasks import ALL_TASKS
+
+SMALL = dict(camera_size=(64, 36))
+
+
+def rollout(env, actions):
+    obs, rewards = [env.reset().observation], []
+    for a in actions:
+        ts = env.step(a)
+        obs.append(ts.observation)
+        rewards.append(ts.reward)
+        if ts.last():
+            break
+    return obs, rewards
+
+
+@pytest.mark.parametrize("name", ALL_TASKS)
+def test_specs_match_observations(name):
+    env = mjdrive.tasks.load(name, seed=0, **SMALL)
+    spec = env.observation_spec()
+    ts = env.reset()
+    assert set(ts.observation) == set(spec) == {"cameras", "speed", "target", "command"}
+    for _ in range(3):
+        for k, s in spec.items():
+            s.validate(ts.observation[k])
+        ts = env.step(np.array([0.0, 0.5]))
+    assert ts.observation["cameras"].shape == (3, 36, 64, 3)
+    assert ts.observation["command"].sum() == 1.0
+
+
+@pytest.mark.parametrize("name", ALL_TASKS)
+def test_same_seed_same_actions_same_observations(name):
+    actions = np.random.default_rng(1).uniform([-0.3, 0.2], [0.3, 0.8], (25, 2))
+    a_obs, a_rew = rollout(mjdrive.tasks.load(name, seed=3, **SMALL), actions)
+    b_obs, b_rew = rollout(mjdrive.tasks.load(name, seed=3, **SMALL), actions)
+    assert a_rew == b_rew
+    for x, y in zip(a_obs, b_obs):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k])
+
+
+@pytest.mark.parametrize("name", ALL_TASKS)
+def test_seeds_change_the_training_start(name):
+    starts = set()
+    for seed in range(4):
+        env = mjdrive.tasks.load(name, seed=seed, cameras=False, mode="training")
+        env.reset()
+        starts.add(tuple(np.round(env.task.world.position[:2], 3)))
+    assert len(starts) > 1
+
+
+@pytest.mark.parametrize("name", ALL_TASKS)
+def test_bad_actions_raise_clear_errors(name):
+    env = mjdrive.tasks.load(name, seed=0, cameras=False)
+    env.reset()
+    with pytest.raises(ValueError, match="non-finite"):
+        env.step(np.array([np.nan, 0.5]))
+    with pytest.raises(ValueError, match="steer, throttle"):
+        env.step(np.zeros(5))
+
+
+def test_wrong_task_name_lists_the_valid_ones():
+    with pytest.raises(KeyError, match="short_route.*long_route.*random_route"):
+        mjdrive.tasks.load("shortroute")
+
+
+@pytest.mark.parametrize("name", ALL_TASKS)
+def test_long_random_driving_never_crashes(name):
+    env = mjdrive.tasks.load(name, seed=0, cameras=False, mode="training")
+    rng = np.random.default_rng(0)
+    episodes = 0
+    ts = env.reset()
+    for _ in range(1500):
+        ts = env.step(rng.uniform([-1, 0], [1, 1]))
+        if ts.last():
+            episodes += 1
+            assert env.task.status.startswith("failed") or env.task.status == "completed"
+    assert episodes >= 1
+
+
+def test_reward_is_the_paper_score_increment():
+    env = mjdrive.tasks.load("short_route", cameras=False)
+    ts, total = env.reset(), 0.0
+    while not ts.last():
+        ts = env.step(np.array([0.0, 0.6]))
+        total += ts.reward
+    assert ts.discount == 0.0 and env.task.infractions
+    from mjdrive.scoring import paper_score
+
+    assert total == paper_score(env.task.record) > 0
+
+
+def test_training_restarts_where_the_infraction_happened():
+    env = mjdrive.tasks.load("short_route", seed=0, cameras=False, mode="training")
+    restarts_near = failures = 0
+    for _ in range(10):
+        ts = env.reset()
+        while not ts.last():
+            ts = env.step(np.array([0.0, 0.6]))
+        where = env.task._restart_index
+        if where is None:  # completed from a start near the end
+            continue
+        failures += 1
+        env.reset()
+        restarts_near += env.task.tracker.crossed == where
+    assert failures >= 4
+    assert restarts_near >= failures // 2  # 90% chance each
+
+
+class ShortRouteDmEnvTest(test_utils.EnvironmentTestMixin):
+    def make_object_under_test(self):
+        return mjdrive.tasks.load("short_route", seed=0, **SMALL)
+
+
+class LongRouteDmEnvTest(test_utils.EnvironmentTestMixin):
+    def make_object_under_test(self):
+        return mjdrive.tasks.load("long_route", seed=0, **SMALL)
+
+
+class RandomRouteDmEnvTest(test_utils.EnvironmentTestMixin):
+    def make_object_under_test(self):
+        return mjdrive.tasks.load("random_route", seed=0, **SMALL)
+
+
+# pytest collects the absltest-style classes through unittest
+import unittest  # noqa: E402
+
+for _cls in (ShortRouteDmEnvTest, LongRouteDmEnvTest, RandomRouteDmEnvTest):
+    globals()[_cls.__name__] = type(_cls.__name__, (_cls, unittest.TestCase), {})
