@@ -41,9 +41,28 @@ def main():
     ap.add_argument("--height", type=int, default=144)
     args = ap.parse_args()
 
+    # The expert's actions are recorded once and replayed, so the timings are the env's alone.
+    probe = mjdrive.tasks.load("long_route", seed=0, cameras=False)
+    expert = Expert(probe)
+    probe.reset()
+    actions = []
+    ts = probe.reset()
+    while not ts.last() and len(actions) < 2000:
+        actions.append(expert.act())
+        ts = probe.step(actions[-1])
+
+    def replay(env):
+        state = {"i": 0}
+        env.reset()
+
+        def step():
+            if env.step(actions[state["i"] % len(actions)]).last() or state["i"] % len(actions) == len(actions) - 1:
+                env.reset()
+            state["i"] += 1
+        return step
+
     env = mjdrive.tasks.load("long_route", seed=0, camera_size=(args.width, args.height))
-    expert = Expert(env)
-    env.reset()
+    full = replay(env)
     task = env.task
     m, d = task.world.model, task.world.data
 
@@ -51,22 +70,11 @@ def main():
         mujoco.mj_step(m, d, nstep=SUBSTEPS)
         task.rig.render(d)
 
-    def full():
-        if env.step(expert.act()).last():
-            env.reset()
-
     for _ in range(20):
         full()
     t_full = timed(full, args.steps)
     t_raw = timed(raw, args.steps)
-    state = mjdrive.tasks.load("long_route", seed=0, cameras=False)
-    sexp = Expert(state)
-    state.reset()
-
-    def state_step():
-        if state.step(sexp.act()).last():
-            state.reset()
-
+    state_step = replay(mjdrive.tasks.load("long_route", seed=0, cameras=False))
     t_state = timed(state_step, args.steps * 5)
     result = {
         "camera_size": f"{args.width}x{args.height}",

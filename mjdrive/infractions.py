@@ -2,6 +2,8 @@
 
 Each detector reads the world (car pose, contacts) and the route progress, and reports
 Infraction records with kind, time and position. All geometry comes from the RoadNetwork.
+Physics divergence is detected by the environment (tasks.route_following.RouteEnvironment)
+before any detector reads the broken state.
 """
 
 from __future__ import annotations
@@ -85,9 +87,6 @@ class InfractionMonitor:
         def add(kind, where=here, detail=""):
             found.append(Infraction(kind, step, time, (float(where[0]), float(where[1])), detail))
 
-        if world.is_unstable():
-            add(PHYSICS_DIVERGENCE, detail="non-finite or exploding state")
-            return found
         contacts = world.static_contacts()
         if contacts:
             kind, where = contacts[0]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import math
 
 import numpy as np
@@ -43,11 +44,11 @@ class Route:
     in_junction: np.ndarray  # (N,) bool
     lane_ids: list[str]
 
-    @property
+    @functools.cached_property
     def dense(self) -> np.ndarray:
         return self.path.point_at(self.dense_s)
 
-    @property
+    @functools.cached_property
     def sparse(self) -> np.ndarray:
         return self.dense[self.sparse_idx]
 

@@ -135,3 +135,14 @@ import unittest  # noqa: E402
 
 for _cls in (ShortRouteDmEnvTest, LongRouteDmEnvTest, RandomRouteDmEnvTest):
     globals()[_cls.__name__] = type(_cls.__name__, (_cls, unittest.TestCase), {})
+
+
+def test_physics_divergence_ends_the_episode_with_a_reason():
+    env = mjdrive.tasks.load("short_route", seed=0, **SMALL)
+    env.reset()
+    env.task.world.data.qvel[:] = 1e12  # a blown-up state, as after a bad contact
+    ts = env.step(np.array([0.0, 0.5]))
+    assert ts.last() and ts.discount == 0.0
+    assert env.task.infractions[-1].kind == "physics_divergence"
+    assert set(ts.observation) == {"cameras", "speed", "target", "command"}
+    assert env.step(np.array([0.0, 0.5])).first()  # and the next step starts a new episode
