@@ -23,7 +23,7 @@ from mjdrive.expert import Expert
 from mjdrive.world import SUBSTEPS
 
 
-def timed(fn, steps: int, repeats: int = 3) -> float:
+def timed(fn, steps: int, repeats: int = 7) -> float:
     """Best seconds per call over `repeats` runs of `steps` calls (least disturbed by noise)."""
     best = np.inf
     for _ in range(repeats):

@@ -69,10 +69,12 @@ class MjDriveEnv(gymnasium.Env):
             return None
         import mujoco
 
+        from mjdrive.sensors import make_renderer
+
         world = self.dm_env.task.world
         w, h = self.render_size
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(world.model, height=h, width=w)
+            self._renderer = make_renderer(world.model, w, h)
             self._option = mujoco.MjvOption()
             self._option.geomgroup[:] = [1, 1, 1, 0, 0, 0]
         if self.render_camera == "top_down":

@@ -93,9 +93,11 @@ class InfractionMonitor:
             add(COLLISION_LAYOUT, where[:2], detail=kind)
         corners = world.corners()
         in_junction = self.network.junction_at(pos) is not None
-        if not in_junction and self._lane_invasion(corners, tracker):
+        invaded = not in_junction and self._lane_invasion(corners, tracker)
+        if invaded:
             add(LANE_INVASION)
-        if not all(self.network.is_drivable(c) for c in corners):
+        # a footprint inside the route lane is on the road: only look further when it is not
+        if (in_junction or invaded) and not all(self.network.is_drivable(c) for c in corners):
             add(OFF_ROAD)
         if abs(tracker.lateral) > self.config.max_deviation:
             add(ROUTE_DEVIATION, detail=f"{abs(tracker.lateral):.1f} m from the route")

@@ -281,13 +281,14 @@ class ProgressTracker:
         j = int(np.searchsorted(sparse_s, self.s + min_distance, side="left"))
         return min(j, len(sparse_s) - 1)
 
-    def command(self) -> RoadOption:
-        """The junction command while inside a junction, else the next sparse point's command."""
+    def command(self, target: int | None = None) -> RoadOption:
+        """The junction command while inside a junction, else the next sparse point's command
+        (`target`: the index next_target() returned, when the caller has it already)."""
         r = self.route
-        i = int(np.clip(np.searchsorted(r.dense_s, self.s, side="right") - 1, 0, r.n_dense - 1))
+        i = min(max(int(np.searchsorted(r.dense_s, self.s, side="right")) - 1, 0), r.n_dense - 1)
         if r.commands[i] in JUNCTION_OPTIONS:
-            return RoadOption(r.commands[i])
-        return RoadOption(r.commands[r.sparse_idx[self.next_target()]])
+            return RoadOption(int(r.commands[i]))
+        return RoadOption(int(r.commands[r.sparse_idx[self.next_target() if target is None else target]]))
 
 
 ROUTES = {"short_route": short_route, "long_route": long_route}

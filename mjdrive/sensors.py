@@ -87,6 +87,25 @@ def camera_xml(config: CameraConfig) -> list[str]:
     return out
 
 
+def make_renderer(model, width: int, height: int):
+    """A mujoco.Renderer whose off-screen buffer is exactly width x height.
+
+    MuJoCo allocates the buffer at the model's offwidth x offheight; clearing a buffer larger
+    than the image costs real time on a CPU rasteriser, so it is sized to the image here.
+    """
+    import mujoco
+
+    g = model.vis.global_
+    saved = (g.offwidth, g.offheight)
+    g.offwidth, g.offheight = width, height
+    try:
+        return mujoco.Renderer(model, height=height, width=width)
+    except Exception as exc:  # any backend failure: missing library, no device...
+        raise rendering_error(exc) from exc
+    finally:
+        g.offwidth, g.offheight = saved
+
+
 class CameraRig:
     """Renders the three frontal cameras with one off-screen context.
 
@@ -98,10 +117,7 @@ class CameraRig:
         import mujoco
 
         self.config = config
-        try:
-            self.renderer = mujoco.Renderer(model, height=config.height, width=config.width)
-        except Exception as exc:  # any backend failure: missing library, no device...
-            raise rendering_error(exc) from exc
+        self.renderer = make_renderer(model, config.width, config.height)
         self.model = model
         self.camera_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, n) for n in CAMERA_NAMES]
         self._scene_option = mujoco.MjvOption()
@@ -132,7 +148,7 @@ class ChunkCuller:
 
     HIDDEN_GROUP = 5
 
-    def __init__(self, model, config: CameraConfig, max_range: float = 600.0):
+    def __init__(self, model, config: CameraConfig, max_range: float = 300.0):
         import mujoco
 
         from mjdrive.town.mjcf import CHUNK_PREFIX
@@ -167,10 +183,7 @@ def render_view(model, data, width: int, height: int, camera="chase", top_down=N
     (centre_x, centre_y, distance). Creates and frees its own context."""
     import mujoco
 
-    try:
-        renderer = mujoco.Renderer(model, height=height, width=width)
-    except Exception as exc:
-        raise rendering_error(exc) from exc
+    renderer = make_renderer(model, width, height)
     option = mujoco.MjvOption()
     option.geomgroup[:] = [1, 1, 1, 0, 0, 0]
     try:

@@ -158,13 +158,14 @@ class RouteTask(base.Task):
         if self.rig is not None:
             obs["cameras"] = self.rig.render(physics.data.ptr)
         obs["speed"] = np.array([w.forward_speed], dtype=np.float32)
-        target = self.route.sparse[self.tracker.next_target()]
+        target_index = self.tracker.next_target()
+        target = self.route.sparse[target_index]
         d = target - w.position[:2]
         h = w.heading
         obs["target"] = np.array([d[0] * math.cos(h) + d[1] * math.sin(h),
                                   -d[0] * math.sin(h) + d[1] * math.cos(h)], dtype=np.float32)
         cmd = np.zeros(len(RoadOption), dtype=np.float32)
-        cmd[int(self.tracker.command())] = 1.0
+        cmd[int(self.tracker.command(target_index))] = 1.0
         obs["command"] = cmd
         self._last_obs = obs
         return obs

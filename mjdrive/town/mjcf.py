@@ -26,6 +26,7 @@ COLLISION_GROUP = 3
 STATIC_COLLISION = 'contype="1" conaffinity="2" group="3"'
 VISUAL_ONLY = 'contype="0" conaffinity="0"'
 CHUNK_PREFIX = "buildings_"  # visual mesh chunks that cameras may cull
+CHUNK_TILE = 80.0  # metres: side of the square tiles building meshes are merged over
 
 
 @dataclasses.dataclass
@@ -176,11 +177,12 @@ def build_town_mjcf(net: RoadNetwork) -> TownMJCF:
             z = s.curb_height + 0.002
             parks.flat_rect(block.x0 + inset, block.y0 + inset, block.x1 - inset, block.y1 - inset, z)
     buildings = generate_buildings(net)
-    # one mesh per (block, colour): few draw calls, yet chunks small enough for the camera rig
-    # to skip the ones outside its view (see sensors.CameraRig)
-    building_meshes: dict[tuple[int, int], MeshBuilder] = {}
+    # one mesh per (tile, colour): few draw calls, yet chunks small enough for the camera rig
+    # to skip the ones outside its view or range (see sensors.ChunkCuller)
+    building_meshes: dict[tuple[int, int, int], MeshBuilder] = {}
     for i, bld in enumerate(buildings):
-        building_meshes.setdefault((bld.block, bld.colour), MeshBuilder(uv_scale=3.5)).box(bld.lo, bld.hi)
+        tile = (int((bld.lo[0] - xmin) // CHUNK_TILE), int((bld.lo[1] - ymin) // CHUNK_TILE), bld.colour)
+        building_meshes.setdefault(tile, MeshBuilder(uv_scale=3.5)).box(bld.lo, bld.hi)
         collision.append(_box_geom(f"building_{i}", bld.lo, bld.hi, STATIC_COLLISION))
 
     # The sky is an inward-facing box drawn in flat colour: a skybox texture costs more than
@@ -188,10 +190,12 @@ def build_town_mjcf(net: RoadNetwork) -> TownMJCF:
     sky = MeshBuilder()
     sky.box((cx - gx * 1.5, cy - gy * 1.5, -1.0), (cx + gx * 1.5, cy + gy * 1.5, 600.0))
     sky.invert()
-    meshes = [("sky", sky, False, "sky"), ("roads", roads, True, "asphalt"), ("markings", markings, True, "marking"),
-              ("sidewalks", sidewalks, False, "sidewalk"), ("parks", parks, True, "grass")]
-    meshes += [(f"{CHUNK_PREFIX}{b}_{c}", m, False, f"facade_{c}")
-               for (b, c), m in sorted(building_meshes.items())]
+    # Draw order is front to back (MuJoCo draws opaque geoms in model order): the rasteriser's
+    # depth test then skips shading what nearer buildings hide, and the sky is shaded last.
+    meshes = [(f"{CHUNK_PREFIX}{tx}_{ty}_{c}", m, False, f"facade_{c}")
+              for (tx, ty, c), m in sorted(building_meshes.items())]
+    meshes += [("sidewalks", sidewalks, False, "sidewalk"), ("parks", parks, True, "grass"),
+               ("markings", markings, True, "marking"), ("roads", roads, True, "asphalt")]
     meshes = [m for m in meshes if len(m[1])]
 
     facade_rgb = ["0.72 0.62 0.52", "0.55 0.57 0.62", "0.78 0.74 0.66", "0.60 0.42 0.36",
@@ -217,17 +221,18 @@ def build_town_mjcf(net: RoadNetwork) -> TownMJCF:
             f'rgb2="0.20 0.24 0.30" width="16" height="16"/>'
         )
         assets.append(f'<material name="facade_{c}" texture="facade_tex_{c}"/>')
-    assets += [m.to_xml(name, flat) for name, m, flat, _ in meshes]
+    assets += [m.to_xml(name, flat) for name, m, flat, _ in meshes + [("sky", sky, False, "sky")]]
 
     world = [
         '<light name="sun" directional="true" pos="0 0 100" dir="-0.3 -0.4 -1" '
         'diffuse="0.75 0.75 0.72" specular="0.1 0.1 0.1" castshadow="false"/>',
-        f'<geom name="ground" type="box" pos="{cx:.3f} {cy:.3f} -0.05" size="{gx:.3f} {gy:.3f} 0.05" '
-        f'material="ground" contype="1" conaffinity="2" group="0"/>',
     ]
     world += [
         f'<geom name="{name}_visual" type="mesh" mesh="{name}" material="{mat}" {VISUAL_ONLY} group="1"/>'
-        for name, _, _, mat in meshes
+        for name, _, _, mat in meshes + [("sky", sky, False, "sky")]
     ]
+    world.insert(len(world) - 1,
+                 f'<geom name="ground" type="box" pos="{cx:.3f} {cy:.3f} -0.05" size="{gx:.3f} {gy:.3f} 0.05" '
+                 f'material="ground" contype="1" conaffinity="2" group="0"/>')
     world += collision
     return TownMJCF(assets="\n    ".join(assets), worldbody="\n    ".join(world), buildings=buildings)
