@@ -70,13 +70,25 @@ def test_buildings_stay_off_the_roads(town01):
             assert not town01.is_drivable(p)
 
 
-def test_static_geometry_is_merged():
-    world = World.from_spec("town01")
-    m = world.model
+def test_static_geometry_is_merged_and_culled():
     import mujoco
 
+    from mjdrive.route import short_route
+    from mjdrive.sensors import CameraConfig, CameraRig
+
+    world = World.from_spec("town01")
+    m = world.model
     visual = [g for g in range(m.ngeom) if m.geom_contype[g] == 0 and m.geom_group[g] < 3]
     collision = [g for g in range(m.ngeom) if m.geom_group[g] == 3]
-    # few draw calls whatever the number of buildings; real boxes for collisions
-    assert len(visual) < 200 < len(collision)
+    n_buildings = len(generate_buildings(world.network))
+    assert len(visual) < n_buildings < len(collision)  # merged visuals, real collision boxes
     assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_MESH, "markings") >= 0
+    # what a camera draws stays small whatever the size of the town
+    world.place_car(*short_route(world.network).start_pose(0))
+    rig = CameraRig(m, CameraConfig(width=64, height=36))
+    for cam in rig.camera_ids:
+        rig.culler.apply(m, world.data, cam)
+        rig.renderer.update_scene(world.data, camera=cam, scene_option=rig._scene_option)
+        assert rig.renderer.scene.ngeom < 150
+    rig.culler.restore(m)
+    rig.close()
