@@ -17,9 +17,12 @@ from mjdrive.sensors import CameraConfig
 from mjdrive.town import RoadNetwork, get_town
 from mjdrive.world import _cached_xml
 from mjdrive.sensors import RenderQuality
-from mjdrive.tasks.route_following import EVALUATION, TRAINING, RouteEnvironment, RouteTask, make_environment
+from mjdrive.tasks.route_following import (END_ON_ANY, END_ON_LEADERBOARD, EVALUATION, TRAINING, RouteEnvironment,
+                                          RouteTask, make_environment)
 
 TOWN = "town01"
+# "paper": every infraction ends the episode; "leaderboard": CARLA's rules (see route_following)
+PROTOCOLS = {"paper": END_ON_ANY, "leaderboard": END_ON_LEADERBOARD}
 
 
 @functools.lru_cache(maxsize=4)
@@ -40,10 +43,13 @@ def _camera_config(cameras, camera_size) -> CameraConfig | None:
 
 def _make(route_or_fn, seed=None, cameras=True, camera_size=None, mode=EVALUATION, brake=False,
           infraction_config: InfractionConfig = InfractionConfig(), quality: RenderQuality = RenderQuality(),
-          town: str = TOWN):
+          town: str = TOWN, protocol: str = "paper"):
     cam = _camera_config(cameras, camera_size)
     net = _network(town)
-    kwargs = dict(cameras=cam, mode=mode, brake=brake, infraction_config=infraction_config, random=seed)
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}")
+    kwargs = dict(cameras=cam, mode=mode, brake=brake, infraction_config=infraction_config, random=seed,
+                  end_on=PROTOCOLS[protocol])
     if callable(route_or_fn):
         task = RouteTask(net, route_fn=route_or_fn, **kwargs)
     else:
@@ -90,7 +96,9 @@ ALL_TASKS = tuple(_REGISTRY)
 
 def load(name: str, seed=None, **kwargs):
     """A dm_env environment for task `name`. kwargs: cameras (bool or CameraConfig),
-    camera_size (w, h), mode ('evaluation' | 'training'), brake, infraction_config, quality;
+    camera_size (w, h), mode ('evaluation' | 'training'), protocol ('paper': every infraction ends
+    the episode | 'leaderboard': CARLA's, only deviation/blocked/timeout end it), brake,
+    infraction_config, quality;
     random_route also takes split ('train' | 'eval') and route_seed."""
     try:
         factory = _REGISTRY[name]

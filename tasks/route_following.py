@@ -21,7 +21,9 @@ from dm_control.suite import base
 from dm_env import specs
 
 from mjdrive.car import Controls
-from mjdrive.infractions import PHYSICS_DIVERGENCE, Infraction, InfractionConfig, InfractionMonitor
+from mjdrive.infractions import (COLLISION_LAYOUT, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE,
+                                 ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT, Infraction, InfractionConfig,
+                                 InfractionMonitor)
 from mjdrive.route import ProgressTracker, RoadOption, Route
 from mjdrive.scoring import EpisodeRecord
 from mjdrive.sensors import CameraConfig, CameraRig
@@ -30,6 +32,11 @@ from mjdrive.world import SUBSTEPS, World
 EVALUATION = "evaluation"
 TRAINING = "training"
 RESTART_AT_INFRACTION = 0.9  # training mode: chance to restart where the last infraction was
+# Which infractions end an episode. The paper ends at every mistake; the CARLA leaderboard only
+# at route deviation, blocking and timeouts, and penalises the rest (one run gives both scores:
+# the paper score counts points up to the first infraction whatever the protocol).
+END_ON_ANY = KINDS
+END_ON_LEADERBOARD = (ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT, PHYSICS_DIVERGENCE)
 
 
 class RouteTask(base.Task):
@@ -37,7 +44,7 @@ class RouteTask(base.Task):
 
     def __init__(self, network, route: Route | None = None, route_fn=None, cameras: CameraConfig | None = CameraConfig(),
                  mode: str = EVALUATION, brake: bool = False,
-                 infraction_config: InfractionConfig = InfractionConfig(), random=None):
+                 infraction_config: InfractionConfig = InfractionConfig(), end_on=END_ON_ANY, random=None):
         if mode not in (EVALUATION, TRAINING):
             raise ValueError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
         if (route is None) == (route_fn is None):
@@ -50,6 +57,10 @@ class RouteTask(base.Task):
         self.mode = mode
         self.brake = brake
         self.infraction_config = infraction_config
+        unknown = set(end_on) - set(KINDS)
+        if unknown:
+            raise ValueError(f"end_on has unknown infraction kinds {sorted(unknown)}; kinds: {', '.join(KINDS)}")
+        self.end_on = tuple(end_on)
         self.world: World | None = None
         self.rig: CameraRig | None = None
         self._restart_index: int | None = None
@@ -93,6 +104,10 @@ class RouteTask(base.Task):
         self.step_count = 0
         self.infractions: list[Infraction] = []
         self.new_points = 0
+        self.outside_lanes_m = 0.0
+        self._active: set[str] = set()
+        self._last_collision = None
+        self._ended_by: str | None = None
         self._positions = [self.world.position[:2].copy()]
         self._times = [0.0]
         self._start_index = start
@@ -121,18 +136,40 @@ class RouteTask(base.Task):
         self.step_count += 1
         pos = self.world.position[:2].copy()
         t = float(physics.data.time)
-        found = self.monitor.check(self.world, self.tracker, self.step_count, t)
-        if found:
-            self.new_points = 0  # points reached by the step of a mistake do not count
+        found = self._new_events(self.monitor.check(self.world, self.tracker, self.step_count, t), pos, t)
+        if any(f.kind in self.end_on for f in found):
+            self.new_points = 0  # points reached by the step of an episode-ending mistake do not count
             self.tracker.project(pos)
         else:
             self.new_points = self.tracker.update(pos)
         self._log_step(pos, t, found)
 
+    def _new_events(self, found, pos, t):
+        """Keep each infraction once: a state that persists (still over the line, still touching
+        the curb) is one event, and a collision within 5 m / 5 s of the last one is the same."""
+        kinds = {f.kind for f in found}
+        outside = kinds & {LANE_INVASION, OFF_ROAD}
+        if outside and len(self._positions):
+            self.outside_lanes_m += float(np.linalg.norm(pos - self._positions[-1]))
+        new = []
+        for f in found:
+            if f.kind in self._active:
+                continue
+            if f.kind == COLLISION_LAYOUT and self._last_collision is not None:
+                t0, p0 = self._last_collision
+                if t - t0 < 5.0 and np.linalg.norm(np.asarray(f.position) - p0) < 5.0:
+                    continue
+            if f.kind == COLLISION_LAYOUT:
+                self._last_collision = (t, np.asarray(f.position))
+            new.append(f)
+        self._active = kinds
+        return new
+
     def _log_step(self, pos, t, found):
         self.infractions.extend(found)
-        if found:
+        if any(f.kind in self.end_on for f in found):
             self._restart_index = min(self.tracker.crossed, self.route.n_dense - 1)
+            self._ended_by = self._ended_by or found[0].kind
         self._positions.append(pos)
         self._times.append(t)
 
@@ -142,7 +179,8 @@ class RouteTask(base.Task):
         if not hasattr(self, "_positions"):
             return None
         return EpisodeRecord(self.route, np.array(self._positions), np.array(self._times),
-                             list(self.infractions), start_index=self._start_index)
+                             list(self.infractions), start_index=self._start_index,
+                             outside_lanes_m=self.outside_lanes_m)
 
     def diverged(self, physics):
         """The physics blew up this step: end the episode with a reason instead of raising."""
@@ -150,6 +188,7 @@ class RouteTask(base.Task):
         inf = Infraction(PHYSICS_DIVERGENCE, self.step_count, float(self._times[-1]),
                          tuple(self._positions[-1]), "MuJoCo reported an unstable simulation")
         self.new_points = 0
+        self._ended_by = PHYSICS_DIVERGENCE
         self._log_step(self._positions[-1], self._times[-1], [inf])
 
     def get_observation(self, physics):
@@ -174,17 +213,15 @@ class RouteTask(base.Task):
         return float(self.new_points)
 
     def get_termination(self, physics):
-        if self.infractions or self.tracker.done:
+        if self._ended_by or self.tracker.done:
             return 0.0
         return None
 
     @property
     def status(self) -> str:
-        if self.tracker.done and not self.infractions:
-            return "completed"
-        if self.infractions:
-            return "failed: " + self.infractions[0].kind
-        return "running"
+        if self._ended_by:
+            return "failed: " + self._ended_by
+        return "completed" if self.tracker.done else "running"
 
 
 class RouteEnvironment(control.Environment):
