@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 
 def cmd_record(args) -> int:
     from mjdrive.dataset import record
@@ -28,6 +30,8 @@ def add_subcommands(sub) -> None:
     p.add_argument("--no-cameras", action="store_true", help="state only (no images)")
     p.set_defaults(func=cmd_record)
     add_more_subcommands(sub)
+    add_train_subcommands(sub)
+    add_demo_subcommand(sub)
 
 
 def _logger(args):
@@ -131,3 +135,52 @@ def add_more_subcommands(sub) -> None:
     p.add_argument("--episode", type=int, default=0)
     _rerun_args(p)
     p.set_defaults(func=cmd_view)
+
+
+def cmd_train(args) -> int:
+    import dataclasses
+
+    from mjdrive.agents.bc import PRESETS, BCConfig, train_bc
+
+    preset = PRESETS[args.preset]
+    config = BCConfig(dataset=args.dataset, out=args.out, epochs=args.epochs or preset["epochs"],
+                      batch_size=args.batch_size, lr=args.lr, seed=args.seed, device=args.device)
+    summary = train_bc(config)
+    print(f"config: {json.dumps(dataclasses.asdict(config))}")
+    print(f"best validation loss {summary['best_val_loss']:.4f}; {summary['samples_per_s']:.0f} samples/s")
+    print(f"wrote {summary['best']}\nwrote {summary['log']}\nwrote {summary['curve']}")
+    return 0
+
+
+def add_train_subcommands(sub) -> None:
+    p = sub.add_parser("train", help="train an agent from demonstrations")
+    algo = p.add_subparsers(dest="algorithm", required=True)
+    b = algo.add_parser("bc", help="behaviour cloning")
+    b.add_argument("--dataset", required=True)
+    b.add_argument("--out", required=True)
+    b.add_argument("--preset", choices=["fast", "paper"], default="fast",
+                   help="fast: 96x54 cameras, minutes on a CPU; paper: 256x144 (record the dataset to match)")
+    b.add_argument("--epochs", type=int, default=0, help="0: the preset's")
+    b.add_argument("--batch-size", type=int, default=128)
+    b.add_argument("--lr", type=float, default=3e-4)
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--device", default="cpu")
+    b.set_defaults(func=cmd_train)
+
+
+def cmd_demo(args) -> int:
+    from mjdrive.demo import run_demo
+
+    run_demo(args.out, episodes=args.episodes, eval_episodes=args.eval_episodes, epochs=args.epochs or None,
+             seed=args.seed)
+    return 0
+
+
+def add_demo_subcommand(sub) -> None:
+    p = sub.add_parser("demo", help="record, train BC, evaluate expert and BC on the short route (the main job)")
+    p.add_argument("--out", default="out/demo")
+    p.add_argument("--episodes", type=int, default=10, help="expert demonstrations to record")
+    p.add_argument("--eval-episodes", type=int, default=10)
+    p.add_argument("--epochs", type=int, default=0, help="BC epochs (0: the fast preset's 40)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_demo)

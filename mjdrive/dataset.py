@@ -5,6 +5,8 @@ Layout of a dataset file (format "mjdrive-demos", version 1), N samples in E epi
     /observations/cameras  (N, 3, H, W, 3) uint8, gzip-compressed in chunks of 8 samples
     /observations/speed    (N, 1) float32      /observations/target  (N, 2) float32
     /observations/command  (N, 6) float32      /actions              (N, 2) float32 [steer, throttle]
+    /executed_actions (N, 2) float32: what drove the car; /actions is the expert's action without
+           its steering noise, the label to imitate (noise injection as in DART, Laskey et al. 2017)
     /rewards (N,) float32  /poses (N, 3) float64 [x, y, heading] of the car when observed
     /episodes/start (E,) int64, /episodes/length (E,), /episodes/seed (E,), /episodes/paper_score (E,)
     attrs: format, format_version, task, town_spec, camera_config, expert_config (JSON),
@@ -67,13 +69,15 @@ class DatasetWriter:
         ds[-len(array):] = array
 
     def add_episode(self, observations: dict, actions, rewards, poses, seed: int, infractions: list,
-                    paper_score: int):
+                    paper_score: int, executed_actions=None):
         n = len(actions)
         for k in OBS_KEYS:
             if k == "cameras" and not self.cameras:
                 continue
             self._append(f"observations/{k}", observations[k], compress=(k == "cameras"))
         self._append("actions", np.asarray(actions, dtype=np.float32))
+        self._append("executed_actions", np.asarray(actions if executed_actions is None else executed_actions,
+                                                    dtype=np.float32))
         self._append("rewards", np.asarray(rewards, dtype=np.float32))
         self._append("poses", np.asarray(poses, dtype=np.float64))
         self.episodes.append(dict(start=self.n, length=n, seed=seed, paper_score=paper_score,
@@ -117,20 +121,21 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
             expert = Expert(env, config, seed=seed + k)
             ts = env.reset()
             obs = {key: [] for key in OBS_KEYS}
-            actions, rewards, poses = [], [], []
+            actions, executed, rewards, poses = [], [], [], []
             while not ts.last():
                 w = env.task.world
                 poses.append([*w.position[:2], w.heading])
                 for key, v in ts.observation.items():
                     obs[key].append(v)
                 a = expert.act(ts.observation)
-                actions.append(a[:2])
+                actions.append(expert.clean_action[:2])
+                executed.append(a[:2])
                 ts = env.step(a)
                 rewards.append(ts.reward)
             infs = [i.to_dict() for i in env.task.infractions]
             total_infractions += len(infs)
             writer.add_episode({k: np.stack(v) for k, v in obs.items() if v}, actions, rewards, poses,
-                               seed + k, infs, paper_score(env.task.record))
+                               seed + k, infs, paper_score(env.task.record), executed)
             bar.update(1)
             bar.set_postfix(samples=writer.n)
         writer.close()

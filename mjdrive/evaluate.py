@@ -161,7 +161,8 @@ def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool =
         env = mjdrive.tasks.load(task, seed=seed, **kwargs)
         agent.setup({"task": task, "camera_size": cam, "seed": seed, "stochastic": stochastic})
         for k in range(episodes):
-            record, status = run_episode(env, agent, logger, f"{task}_{k}")
+            prefix = getattr(logger, "episode_prefix", "")
+            record, status = run_episode(env, agent, logger, f"{prefix + '_' if prefix else ''}{task}_{k}")
             scores = score_episode(record)
             results["episodes"].append({
                 "task": task, "episode": k, "seed": seed + k, "route": record.route.name, "status": status,
@@ -206,7 +207,8 @@ def format_table(results: dict) -> str:
     return "\n".join(rows)
 
 
-def load_results(path) -> dict:
+def load_results(path) -> list[dict]:
+    """The results in a results.json (or a folder holding one); a demo's file holds several."""
     p = Path(path)
     if p.is_dir():
         p = p / "results.json"
@@ -214,17 +216,18 @@ def load_results(path) -> dict:
         data = json.loads(p.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"cannot read results file {p}: {exc}") from exc
+    if data.get("schema") == "mjdrive-results-set/1":
+        return data["results"]
     if data.get("schema") != SCHEMA:
         raise ValueError(f"{p} is not an mjdrive results file (schema {data.get('schema')!r})")
-    return data
+    return [data]
 
 
 def leaderboard(paths) -> str:
     """One markdown table (agent x task) from several results files or folders."""
     rows = ["| agent | task | episodes | paper score | route completion % | driving score |",
             "| --- | --- | ---: | ---: | ---: | ---: |"]
-    for p in paths:
-        r = load_results(p)
+    for r in (r for p in paths for r in load_results(p)):
         for task, g in r["global"].items():
             def ms(m):
                 return f"{g[m]['mean']:.1f} ± {g[m]['std']:.1f}"

@@ -78,6 +78,7 @@ class Expert:
         self._i_steer = float(np.clip(self._i_steer + err * c.dt, -0.5, 0.5))
         steer = (kp * err + ki * self._i_steer + kd * (err - self._prev_err) / c.dt) / MAX_STEER
         self._prev_err = err
+        clean_steer = steer
         if c.steer_noise:
             steer += c.steer_noise * self.rng.standard_normal()
         kp, ki, kd = c.speed_pid
@@ -87,6 +88,8 @@ class Expert:
         action = [float(np.clip(steer, -1, 1)), throttle]
         if task.brake:
             action.append(float(np.clip(-0.3 * v_err, 0.0, 1.0)) if v_err < -0.5 else 0.0)
+        # the action without noise: the label to imitate when the noisy one is executed (DART)
+        self.clean_action = np.array([float(np.clip(clean_steer, -1, 1))] + action[1:])
         return np.array(action)
 
 

@@ -1,0 +1,78 @@
+"""Self-describing checkpoints and the agent that drives from one.
+
+A checkpoint is a torch file holding a dict: format "mjdrive-agent" v1, kind ("bc"), the
+training config, camera config, observation spec, mjdrive version, the policy's state_dict and
+(for resuming) optimizer state, epoch and log. Writes are atomic (temp file + rename).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import mjdrive
+from mjdrive.agents.networks import PolicyNetwork, to_tensors
+
+FORMAT, VERSION = "mjdrive-agent", 1
+
+
+def save_checkpoint(path, payload: dict) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"format": FORMAT, "version": VERSION, "mjdrive_version": mjdrive.__version__, **payload}, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path, device="cpu") -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        data = torch.load(path, map_location=device, weights_only=False)
+    except Exception as exc:
+        raise ValueError(f"{path} is not a readable checkpoint ({type(exc).__name__}: {exc}); "
+                         "train again or pick another file") from exc
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ValueError(f"{path} is not an mjdrive agent checkpoint")
+    if data.get("version") != VERSION:
+        raise ValueError(f"{path} has checkpoint version {data.get('version')}, this mjdrive reads {VERSION}")
+    return data
+
+
+def policy_from_checkpoint(data: dict, device="cpu") -> PolicyNetwork:
+    cam, cfg = data["camera"], data["config"]
+    net = PolicyNetwork(cam["height"], cam["width"], hidden=cfg["hidden"], log_std=tuple(cfg["log_std"]))
+    net.load_state_dict(data["policy"])
+    return net.to(device).eval()
+
+
+class CheckpointAgent:
+    """Agent protocol (setup / reset / act) over a trained policy checkpoint."""
+
+    def __init__(self, path, device: str = "cpu"):
+        self.path = Path(path)
+        self.data = load_checkpoint(path, device)
+        self.device = device
+        self.policy = policy_from_checkpoint(self.data, device)
+        cam = self.data["camera"]
+        self.camera_size = (cam["width"], cam["height"])
+        self.name = f"{self.data.get('kind', 'agent')}:{self.path.parent.name}/{self.path.stem}"
+        self.stochastic = False
+        self.generator = torch.Generator().manual_seed(0)
+
+    def setup(self, config: dict):
+        self.stochastic = bool(config.get("stochastic", False))
+        self.generator = torch.Generator().manual_seed(int(config.get("seed", 0)))
+
+    def reset(self):
+        pass
+
+    @torch.no_grad()
+    def act(self, observation) -> np.ndarray:
+        a = self.policy.act(to_tensors(observation, self.device), self.stochastic, self.generator)
+        return a[0].cpu().numpy().astype(np.float64)

@@ -1,0 +1,113 @@
+"""The paper's networks: a conv block over the three stacked cameras, then two FC layers.
+
+Conv block: 4 layers, kernel 4, stride 2, channels 32-64-128-256, LeakyReLU, over the 9-channel
+stack (left, centre, right RGB). Flatten, concatenate the 9 measurements (speed, target x/y,
+command one-hot), FC hidden (LeakyReLU), FC out. The policy's heads are tanh steer, sigmoid
+throttle and a linear value; it is a Gaussian with fixed log-std. The discriminator has the same
+shape, its own parameters, the action as two more inputs, and one linear output.
+
+Inputs are normalised inside the modules, so callers pass raw observations: cameras uint8
+(B, 3, H, W, 3), speed (B, 1) m/s, target (B, 2) metres, command (B, 6).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+SPEED_SCALE = 10.0  # m/s
+TARGET_SCALE = 50.0  # metres: the sparse points are up to ~50 m apart
+N_MEASUREMENTS = 9
+
+
+def conv_output_size(height: int, width: int, layers: int = 4) -> tuple[int, int]:
+    for _ in range(layers):
+        height, width = (height - 4) // 2 + 1, (width - 4) // 2 + 1
+    return height, width
+
+
+class Encoder(nn.Module):
+    """Camera stack + measurements -> features (flattened conv map ++ scaled measurements)."""
+
+    def __init__(self, height: int, width: int):
+        super().__init__()
+        h, w = conv_output_size(height, width)
+        if h < 1 or w < 1:
+            raise ValueError(f"cameras of {width}x{height} are too small for 4 stride-2 convolutions; "
+                             "use at least 46x46")
+        layers, c_in = [], 9
+        for c_out in (32, 64, 128, 256):
+            layers += [nn.Conv2d(c_in, c_out, kernel_size=4, stride=2), nn.LeakyReLU()]
+            c_in = c_out
+        self.conv = nn.Sequential(*layers)
+        self.height, self.width = height, width
+        self.n_features = 256 * h * w + N_MEASUREMENTS
+
+    @staticmethod
+    def measurements(obs) -> torch.Tensor:
+        return torch.cat([obs["speed"] / SPEED_SCALE, obs["target"] / TARGET_SCALE, obs["command"]], dim=-1)
+
+    def forward(self, obs) -> torch.Tensor:
+        cams = obs["cameras"]  # (B, 3 views, H, W, 3) uint8
+        b = cams.shape[0]
+        x = cams.permute(0, 1, 4, 2, 3).reshape(b, 9, cams.shape[2], cams.shape[3]).float() / 255.0
+        return torch.cat([self.conv(x).flatten(1), self.measurements(obs).float()], dim=-1)
+
+
+class PolicyNetwork(nn.Module):
+    """Actor-critic: mean steer (tanh), mean throttle (sigmoid), value; fixed log-std."""
+
+    def __init__(self, height: int = 144, width: int = 256, hidden: int = 512,
+                 log_std: tuple[float, float] = (-2.0, -3.2)):
+        super().__init__()
+        self.encoder = Encoder(height, width)
+        self.fc = nn.Sequential(nn.Linear(self.encoder.n_features, hidden), nn.LeakyReLU(), nn.Linear(hidden, 3))
+        self.register_buffer("log_std", torch.tensor(log_std, dtype=torch.float32))
+
+    def forward(self, obs):
+        out = self.fc(self.encoder(obs))
+        mean = torch.stack([torch.tanh(out[:, 0]), torch.sigmoid(out[:, 1])], dim=-1)
+        return mean, out[:, 2]
+
+    def log_prob(self, obs, action) -> torch.Tensor:
+        mean, _ = self(obs)
+        std = self.log_std.exp()
+        z = (action - mean) / std
+        return (-0.5 * z**2 - self.log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+    def min_nll(self) -> float:
+        """The smallest -log pi(a|s) a fixed-std Gaussian can reach (mean exactly on a)."""
+        return float((self.log_std + 0.5 * math.log(2 * math.pi)).sum())
+
+    def act(self, obs, stochastic: bool = False, generator=None) -> torch.Tensor:
+        mean, _ = self(obs)
+        if not stochastic:
+            return mean
+        return mean + self.log_std.exp() * torch.randn(mean.shape, generator=generator, device=mean.device)
+
+
+class Discriminator(nn.Module):
+    """GAIL critic D(s, a): same shape as the policy, the action as two extra inputs."""
+
+    def __init__(self, height: int = 144, width: int = 256, hidden: int = 512):
+        super().__init__()
+        self.encoder = Encoder(height, width)
+        self.fc = nn.Sequential(nn.Linear(self.encoder.n_features + 2, hidden), nn.LeakyReLU(), nn.Linear(hidden, 1))
+
+    def forward(self, obs, action) -> torch.Tensor:
+        return self.fc(torch.cat([self.encoder(obs), action.float()], dim=-1)).squeeze(-1)
+
+
+def to_tensors(obs: dict, device="cpu") -> dict:
+    """numpy observation batch (or a single observation) -> tensors with a batch dimension."""
+    import numpy as np
+
+    out = {}
+    for k in ("cameras", "speed", "target", "command"):
+        v = np.asarray(obs[k])
+        if k == "cameras" and v.ndim == 4 or k != "cameras" and v.ndim == 1:
+            v = v[None]
+        out[k] = torch.from_numpy(np.ascontiguousarray(v)).to(device)
+    return out
