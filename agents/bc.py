@@ -18,6 +18,7 @@ from tqdm import tqdm
 from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.dataset import DemoDataset
+from mjdrive.viz import save_figure
 
 
 @dataclasses.dataclass
@@ -153,8 +154,4 @@ def plot_losses(log: list[dict], path) -> None:
     ax.set_title("behaviour cloning")
     ax.legend()
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path)

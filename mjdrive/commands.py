@@ -90,14 +90,7 @@ def cmd_view(args) -> int:
     idx = list(range(start, start + n))
     obs, actions = ds.get(idx)
     poses = ds.f["poses"][start:start + n]
-    logger.name = f"demo_{args.episode}"
-    logger.prefix = f"world/{logger.name}"
-    logger.log_town(net)
-    if ds.task in ROUTES:
-        logger.log_route(logger.prefix, ROUTES[ds.task](net))
-    logger.rec.log(f"{logger.prefix}/car", logger.rr.Boxes3D(half_sizes=[[2.25, 0.88, 0.7]], centers=[[0, 0, 0.7]],
-                                                            colors=(200, 30, 30), fill_mode="solid"), static=True)
-    logger._trajectory = []
+    logger.begin(f"demo_{args.episode}", net, ROUTES[ds.task](net) if ds.task in ROUTES else None)
     for k in range(n):
         logger.log_frame(k, 0.1 * k, poses[k, :2], poses[k, 2], obs["cameras"][k] if "cameras" in obs else None,
                          {"speed": obs["speed"][k, 0], "steer": actions[k, 0], "throttle": actions[k, 1]})

@@ -101,16 +101,22 @@ class RerunLogger:
                 static=True)
 
     # -- per episode --------------------------------------------------------------------------
-    def begin_episode(self, name: str, env):
-        task = env.task
+    def begin(self, name: str, network, route=None):
+        """Start an episode's entities: the town (once), its route and the car's box."""
         self.prefix = f"world/{name}"
         self.name = name
-        self.log_town(task.network)
-        self.log_route(self.prefix, task.route)
+        self.log_town(network)
+        if route is not None:
+            self.log_route(self.prefix, route)
         self.rec.log(f"{self.prefix}/car", self.rr.Boxes3D(half_sizes=[[2.25, 0.88, 0.7]], centers=[[0, 0, 0.7]],
                                                            colors=(200, 30, 30), fill_mode="solid"), static=True)
-        self._trajectory = [task.world.position.copy()]
+        self._trajectory = []
         self._n_infractions = 0
+
+    def begin_episode(self, name: str, env):
+        task = env.task
+        self.begin(name, task.network, task.route)
+        self._trajectory = [task.world.position.copy()]
         self._log_pose(task.world.position, task.world.heading, 0, 0.0)
 
     def _log_pose(self, position, heading, step, sim_time):
@@ -196,6 +202,13 @@ def error_map_png(network, episodes: list[dict], path, title: str = "") -> Path:
     ax.set_xlabel("x (m, east)")
     ax.set_ylabel("y (m, north)")
     fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def save_figure(fig, path) -> Path:
+    """Save a matplotlib figure atomically (temp file + rename) and close it."""
+    import matplotlib.pyplot as plt
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.png")
