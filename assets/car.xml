@@ -1,6 +1,8 @@
 <!-- mjdrive car: a ~1,300 kg sedan. Angles in radians (the world compiler sets angle="radian").
      Frame: x forward, y left, z up; the body origin sits at axle height (wheel radius).
      Wheelbase 2.70 m, track 1.60 m, wheel radius 0.35 m, max steering angle 0.61 rad (35 deg).
+     Wheels are in geom group 2: the frontal cameras, which cannot see them under the hood, skip
+     that group (each tessellated ellipsoid is ~1,000 triangles on a CPU rasteriser).
      Collision bits: car geoms contype=2 conaffinity=1, so they touch the static world
      (contype=1 conaffinity=2) but never each other: wheels cannot hit the chassis. -->
 <mujoco>
@@ -9,7 +11,7 @@
       <geom contype="2" conaffinity="1" condim="3" friction="1.0 0.005 0.0001"/>
       <default class="wheel">
         <geom type="ellipsoid" size="0.35 0.12 0.35" mass="20" rgba="0.08 0.08 0.08 1"
-              friction="1.2 0.005 0.0001" condim="6"/>
+              friction="1.2 0.005 0.0001" condim="6" group="2"/>
         <joint type="hinge" axis="0 1 0" damping="0.2" frictionloss="6" armature="0.1"/>
       </default>
       <default class="steer">

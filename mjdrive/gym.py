@@ -71,20 +71,25 @@ class MjDriveEnv(gymnasium.Env):
 
         from mjdrive.sensors import make_renderer
 
-        world = self.dm_env.task.world
+        from mjdrive.sensors import StateMirror
+
+        task = self.dm_env.task
+        world = task.world
         w, h = self.render_size
         if self._renderer is None:
-            self._renderer = make_renderer(world.model, w, h)
+            self._mirror = StateMirror(task.render_model)
+            self._renderer = make_renderer(task.render_model, w, h)
             self._option = mujoco.MjvOption()
             self._option.geomgroup[:] = [1, 1, 1, 0, 0, 0]
+        data = self._mirror.update(world.data)
         if self.render_camera == "top_down":
             cam = mujoco.MjvCamera()
             cam.type = mujoco.mjtCamera.mjCAMERA_FREE
             cam.lookat[:] = [*world.position[:2], 0.0]
             cam.distance, cam.elevation, cam.azimuth = 60.0, -90.0, 90.0
-            self._renderer.update_scene(world.data, camera=cam, scene_option=self._option)
+            self._renderer.update_scene(data, camera=cam, scene_option=self._option)
         else:
-            self._renderer.update_scene(world.data, camera="chase", scene_option=self._option)
+            self._renderer.update_scene(data, camera="chase", scene_option=self._option)
         return self._renderer.render()
 
     def close(self):

@@ -106,11 +106,40 @@ def make_renderer(model, width: int, height: int):
         g.offwidth, g.offheight = saved
 
 
+class StateMirror:
+    """Keeps a render model's data in step with a physics model's state.
+
+    The tasks step a model without the town's visual meshes; rendering copies the (identical)
+    joint state into the full model and recomputes poses there, once per frame instead of once
+    per physics substep.
+    """
+
+    def __init__(self, render_model):
+        import mujoco
+
+        self.model = render_model
+        self.data = mujoco.MjData(render_model)
+
+    def update(self, src_data):
+        import mujoco
+
+        if src_data.qpos.shape != self.data.qpos.shape:
+            raise ValueError("render and physics models differ in their joints")
+        self.data.qpos[:] = src_data.qpos
+        self.data.qvel[:] = src_data.qvel
+        self.data.time = src_data.time
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
+        return self.data
+
+
 class CameraRig:
     """Renders the three frontal cameras with one off-screen context.
 
     One mujoco.Renderer serves all three views: the scene is rebuilt per camera (cheap, few
-    geoms thanks to merged meshes) and the pixels are read into a preallocated array.
+    geoms thanks to merged meshes) and the pixels are read into a preallocated array. `model` is
+    the full (visual) model; `render(data)` takes the state of any model with the same joints.
     """
 
     def __init__(self, model, config: CameraConfig):
@@ -118,15 +147,18 @@ class CameraRig:
 
         self.config = config
         self.renderer = make_renderer(model, config.width, config.height)
+        self.mirror = StateMirror(model)
         self.model = model
         self.camera_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, n) for n in CAMERA_NAMES]
         self._scene_option = mujoco.MjvOption()
-        self._scene_option.geomgroup[:] = [1, 1, 1, 0, 0, 0]  # group 3 = collision boxes
+        # group 2 = wheels (hidden under the hood), group 3 = collision boxes
+        self._scene_option.geomgroup[:] = [1, 1, 0, 0, 0, 0]
         self.culler = ChunkCuller(model, config)
 
     def render(self, data) -> np.ndarray:
         """(3, H, W, 3) uint8: left, centre, right."""
         out = np.empty((3, self.config.height, self.config.width, 3), dtype=np.uint8)
+        data = self.mirror.update(data)
         for k, cam in enumerate(self.camera_ids):
             self.culler.apply(self.model, data, cam)
             self.renderer.update_scene(data, camera=cam, scene_option=self._scene_option)

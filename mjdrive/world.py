@@ -29,10 +29,13 @@ def _inner(element: ET.Element) -> str:
 
 
 def build_world_xml(spec: TownSpec, cameras: CameraConfig = CameraConfig(),
-                    quality: RenderQuality = RenderQuality(), name: str = "town") -> str:
-    """The complete MJCF document: town, car and cameras. Deterministic in its arguments."""
+                    quality: RenderQuality = RenderQuality(), name: str = "town", visuals: bool = True) -> str:
+    """The complete MJCF document: town, car and cameras. Deterministic in its arguments.
+
+    visuals=False leaves out the town's visual meshes: the model the tasks step (its joints and
+    collision geoms are the same, so a state copies over to the full model for rendering)."""
     net = RoadNetwork(spec)
-    town = build_town_mjcf(net)
+    town = build_town_mjcf(net, visuals)
     car = car_lib.car_xml()
     car_body = car.find("worldbody/body")
     for cam in camera_xml(cameras):
@@ -73,8 +76,17 @@ def build_world_xml(spec: TownSpec, cameras: CameraConfig = CameraConfig(),
 
 
 @functools.lru_cache(maxsize=8)
-def _cached_xml(spec: TownSpec, cameras: CameraConfig, quality: RenderQuality, name: str) -> str:
-    return build_world_xml(spec, cameras, quality, name)
+def _cached_xml(spec: TownSpec, cameras: CameraConfig, quality: RenderQuality, name: str,
+                visuals: bool = True) -> str:
+    return build_world_xml(spec, cameras, quality, name, visuals)
+
+
+@functools.lru_cache(maxsize=4)
+def compiled_model(xml: str):
+    """A compiled model per XML, shared (renderers only change visibility groups and restore them)."""
+    import mujoco
+
+    return mujoco.MjModel.from_xml_string(xml)
 
 
 class World:

@@ -48,15 +48,16 @@ def _make(route_or_fn, seed=None, cameras=True, camera_size=None, mode=EVALUATIO
     net = _network(town)
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}")
+    # the tasks step a model without the town's visual meshes; cameras draw the full one
+    geometry = cam or CameraConfig()  # the XML depends on camera geometry, not on image size
+    render_xml = _cached_xml(net.spec, geometry, quality, town, True)
     kwargs = dict(cameras=cam, mode=mode, brake=brake, infraction_config=infraction_config, random=seed,
-                  end_on=PROTOCOLS[protocol])
+                  end_on=PROTOCOLS[protocol], render_xml=render_xml)
     if callable(route_or_fn):
         task = RouteTask(net, route_fn=route_or_fn, **kwargs)
     else:
         task = RouteTask(net, route=route_or_fn, **kwargs)
-    # the XML only depends on camera geometry, not on the image size used for rendering
-    xml = _cached_xml(net.spec, cam or CameraConfig(), quality, town)
-    return make_environment(xml, task)
+    return make_environment(_cached_xml(net.spec, geometry, quality, town, False), task)
 
 
 def _short(**kwargs):

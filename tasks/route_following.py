@@ -27,7 +27,7 @@ from mjdrive.infractions import (COLLISION_LAYOUT, KINDS, LANE_INVASION, OFF_ROA
 from mjdrive.route import ProgressTracker, RoadOption, Route
 from mjdrive.scoring import EpisodeRecord
 from mjdrive.sensors import CameraConfig, CameraRig
-from mjdrive.world import SUBSTEPS, World
+from mjdrive.world import SUBSTEPS, World, compiled_model
 
 EVALUATION = "evaluation"
 TRAINING = "training"
@@ -44,13 +44,15 @@ class RouteTask(base.Task):
 
     def __init__(self, network, route: Route | None = None, route_fn=None, cameras: CameraConfig | None = CameraConfig(),
                  mode: str = EVALUATION, brake: bool = False,
-                 infraction_config: InfractionConfig = InfractionConfig(), end_on=END_ON_ANY, random=None):
+                 infraction_config: InfractionConfig = InfractionConfig(), end_on=END_ON_ANY, random=None,
+                 render_xml: str | None = None):
         if mode not in (EVALUATION, TRAINING):
             raise ValueError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
         if (route is None) == (route_fn is None):
             raise ValueError("give exactly one of route and route_fn")
         super().__init__(random=random)
         self.network = network
+        self.render_xml = render_xml
         self.route = route
         self._route_fn = route_fn
         self.cameras = cameras
@@ -74,13 +76,20 @@ class RouteTask(base.Task):
         self.tracker = ProgressTracker(route)
         self.monitor = InfractionMonitor(route, self.network, self.infraction_config)
 
+    @property
+    def render_model(self):
+        """The full model (town meshes included) that cameras and pictures are drawn from."""
+        if self.render_xml is None:
+            raise ValueError("this task was built without a render model")
+        return compiled_model(self.render_xml)
+
     def _bind(self, physics):
         if self.world is None or self.world.model is not physics.model.ptr:
             self.world = World(physics.model.ptr, physics.data.ptr, self.network)
             if self.cameras is not None:
                 if self.rig is not None:
                     self.rig.close()
-                self.rig = CameraRig(physics.model.ptr, self.cameras)
+                self.rig = CameraRig(self.render_model, self.cameras)
 
     def initialize_episode(self, physics):
         """Place the car: at the route start in evaluation; in training where the last

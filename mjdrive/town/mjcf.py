@@ -156,7 +156,9 @@ def _markings(net: RoadNetwork) -> MeshBuilder:
     return mb
 
 
-def build_town_mjcf(net: RoadNetwork) -> TownMJCF:
+def build_town_mjcf(net: RoadNetwork, visuals: bool = True) -> TownMJCF:
+    """The town's MJCF fragments. visuals=False gives the physics-only town (ground and collision
+    boxes): every static geom costs kinematics time in every physics substep, drawn or not."""
     s = net.spec
     xmin, ymin, xmax, ymax = net.bounds
     margin = 300.0
@@ -235,4 +237,7 @@ def build_town_mjcf(net: RoadNetwork) -> TownMJCF:
                  f'<geom name="ground" type="box" pos="{cx:.3f} {cy:.3f} -0.05" size="{gx:.3f} {gy:.3f} 0.05" '
                  f'material="ground" contype="1" conaffinity="2" group="0"/>')
     world += collision
+    if not visuals:
+        world = [g.replace(' material="ground"', "") for g in world if "_visual" not in g]
+        assets = []
     return TownMJCF(assets="\n    ".join(assets), worldbody="\n    ".join(world), buildings=buildings)
