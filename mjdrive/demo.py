@@ -75,8 +75,8 @@ def run_demo(out="out/demo", episodes: int = 10, eval_episodes: int = 10, epochs
     table = leaderboard([out / "expert", out / "bc"])
     (out / "results.md").write_text(table + "\n")
     episodes_all = [dict(e, agent=r["agent"]) for r in runs for e in r["episodes"]]
-    png = error_map_png(_network("town01"), episodes_all, out / "trajectories.png",
-                        title="short_route: expert and BC trajectories (yellow), infractions (red)")
+    error_map_png(_network("town01"), episodes_all, out / "trajectories.png",
+                  title="short_route: expert and BC trajectories (yellow), infractions (red)")
     for r in runs:
         print(format_table(r))
     print()

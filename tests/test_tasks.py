@@ -1,6 +1,5 @@
 """Properties every registered task must have (dm_control style: one parametrized suite)."""
 
-import dm_env
 import numpy as np
 import pytest
 from dm_env import test_utils
