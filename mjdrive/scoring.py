@@ -69,10 +69,12 @@ def crossed_per_step(route: Route, positions, start_index: int = 0) -> np.ndarra
     return out
 
 
-def paper_score(record: EpisodeRecord) -> int:
+def paper_score(record: EpisodeRecord, crossed: np.ndarray | None = None) -> int:
     """Dense points crossed without a mistake: progress just before the first infraction
-    (points credited on the step of the mistake do not count)."""
-    crossed = crossed_per_step(record.route, record.positions, record.start_index)
+    (points credited on the step of the mistake do not count). `crossed`: crossed_per_step
+    of the record, when the caller has it already."""
+    if crossed is None:
+        crossed = crossed_per_step(record.route, record.positions, record.start_index)
     if not len(crossed):
         return 0
     first = min((_step(i) for i in record.infractions), default=None)
@@ -82,10 +84,11 @@ def paper_score(record: EpisodeRecord) -> int:
     return int(before - record.start_index)
 
 
-def route_completion(record: EpisodeRecord) -> float:
+def route_completion(record: EpisodeRecord, crossed: np.ndarray | None = None) -> float:
     """Percent of the route up to the last dense point passed (CARLA leaderboard)."""
     route = record.route
-    crossed = crossed_per_step(route, record.positions, record.start_index)
+    if crossed is None:
+        crossed = crossed_per_step(route, record.positions, record.start_index)
     if not len(crossed) or crossed[-1] == 0:
         return 0.0
     last = int(crossed[-1]) - 1
@@ -117,10 +120,11 @@ def infractions_per_km(n_infractions: int, route_length: float, completion: floa
 
 def score_episode(record: EpisodeRecord) -> dict:
     """All scores of one episode."""
-    completion = route_completion(record)
+    crossed = crossed_per_step(record.route, record.positions, record.start_index)
+    completion = route_completion(record, crossed)
     penalty = infraction_penalty(record.infractions, record.route.length, record.outside_lanes_m)
     return {
-        "paper_score": paper_score(record),
+        "paper_score": paper_score(record, crossed),
         "paper_score_max": record.route.n_dense - record.start_index,
         "route_completion": completion,
         "infraction_penalty": penalty,

@@ -158,7 +158,7 @@ class RerunLogger:
         obs = timestep.observation
         self.log_frame(step, float(world.data.time), world.position, world.heading, obs.get("cameras"),
                        {"speed": world.forward_speed, "steer": action[0], "throttle": action[1],
-                        "score": task.tracker.crossed - task.record.start_index})
+                        "score": task.tracker.crossed - task.start_index})
         self.log_infractions(task.infractions)
 
     def end_episode(self, env=None):

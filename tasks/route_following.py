@@ -183,6 +183,11 @@ class RouteTask(base.Task):
         self._times.append(t)
 
     @property
+    def start_index(self) -> int:
+        """The dense point this episode started at."""
+        return self._start_index
+
+    @property
     def record(self) -> EpisodeRecord | None:
         """The episode so far: route, positions (row k after step k), times, infractions."""
         if not hasattr(self, "_positions"):
