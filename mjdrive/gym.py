@@ -67,30 +67,15 @@ class MjDriveEnv(gymnasium.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        import mujoco
-
-        from mjdrive.sensors import make_renderer
-
-        from mjdrive.sensors import StateMirror
+        from mjdrive.sensors import ViewRenderer
 
         task = self.dm_env.task
-        world = task.world
-        w, h = self.render_size
         if self._renderer is None:
-            self._mirror = StateMirror(task.render_model)
-            self._renderer = make_renderer(task.render_model, w, h)
-            self._option = mujoco.MjvOption()
-            self._option.geomgroup[:] = [1, 1, 1, 0, 0, 0]
-        data = self._mirror.update(world.data)
+            self._renderer = ViewRenderer(task.render_model, *self.render_size)
+        world = task.world
         if self.render_camera == "top_down":
-            cam = mujoco.MjvCamera()
-            cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-            cam.lookat[:] = [*world.position[:2], 0.0]
-            cam.distance, cam.elevation, cam.azimuth = 60.0, -90.0, 90.0
-            self._renderer.update_scene(data, camera=cam, scene_option=self._option)
-        else:
-            self._renderer.update_scene(data, camera="chase", scene_option=self._option)
-        return self._renderer.render()
+            return self._renderer.render(world.data, top_down=(*world.position[:2], 60.0))
+        return self._renderer.render(world.data, "chase")
 
     def close(self):
         if self._renderer is not None:

@@ -210,25 +210,41 @@ class ChunkCuller:
         model.geom_group[self.ids] = self.groups
 
 
-def render_view(model, data, width: int, height: int, camera="chase", top_down=None) -> np.ndarray:
-    """A single picture from a named camera, or a top-down view when `top_down` is
-    (centre_x, centre_y, distance). Creates and frees its own context."""
-    import mujoco
+class ViewRenderer:
+    """Pictures for people (chase camera or top-down), from the full model, of any state with
+    the same joints. Unlike the frontal rig it shows the wheels (group 2)."""
 
-    renderer = make_renderer(model, width, height)
-    option = mujoco.MjvOption()
-    option.geomgroup[:] = [1, 1, 1, 0, 0, 0]
-    try:
+    def __init__(self, model, width: int, height: int):
+        import mujoco
+
+        self.renderer = make_renderer(model, width, height)
+        self.mirror = StateMirror(model)
+        self.option = mujoco.MjvOption()
+        self.option.geomgroup[:] = [1, 1, 1, 0, 0, 0]
+
+    def render(self, data, camera="chase", top_down=None) -> np.ndarray:
+        """From a named camera, or looking straight down when `top_down` is
+        (centre_x, centre_y, distance)."""
+        import mujoco
+
+        data = self.mirror.update(data)
         if top_down is not None:
             cam = mujoco.MjvCamera()
             cam.type = mujoco.mjtCamera.mjCAMERA_FREE
             cam.lookat[:] = [top_down[0], top_down[1], 0.0]
-            cam.distance = top_down[2]
-            cam.elevation = -90.0
-            cam.azimuth = 90.0
-            renderer.update_scene(data, camera=cam, scene_option=option)
-        else:
-            renderer.update_scene(data, camera=camera, scene_option=option)
-        return renderer.render()
+            cam.distance, cam.elevation, cam.azimuth = top_down[2], -90.0, 90.0
+            camera = cam
+        self.renderer.update_scene(data, camera=camera, scene_option=self.option)
+        return self.renderer.render()
+
+    def close(self):
+        self.renderer.close()
+
+
+def render_view(model, data, width: int, height: int, camera="chase", top_down=None) -> np.ndarray:
+    """A single picture (see ViewRenderer.render). Creates and frees its own context."""
+    view = ViewRenderer(model, width, height)
+    try:
+        return view.render(data, camera, top_down)
     finally:
-        renderer.close()
+        view.close()

@@ -176,9 +176,10 @@ class RouteTask(base.Task):
 
     def _log_step(self, pos, t, found):
         self.infractions.extend(found)
-        if any(f.kind in self.end_on for f in found):
+        ending = [f.kind for f in found if f.kind in self.end_on]
+        if ending:
             self._restart_index = min(self.tracker.crossed, self.route.n_dense - 1)
-            self._ended_by = self._ended_by or found[0].kind
+            self._ended_by = self._ended_by or ending[0]
         self._positions.append(pos)
         self._times.append(t)
 
