@@ -160,6 +160,10 @@ def add_train_subcommands(sub) -> None:
     b.add_argument("--device", default="cpu")
     b.set_defaults(func=cmd_train)
 
+    from mjdrive.train_commands import add_rl_parsers  # ppo, gail, bcgail
+
+    add_rl_parsers(algo)
+
 
 def cmd_demo(args) -> int:
     from mjdrive.demo import run_demo
