@@ -7,7 +7,7 @@ checkpoint for resuming), curve.
 from __future__ import annotations
 
 import dataclasses
-import json
+import math
 import time
 from pathlib import Path
 
@@ -15,7 +15,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from mjdrive import atomic
 from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint
+from mjdrive.agents.device import resolve_device
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.dataset import DemoDataset
 from mjdrive.viz import save_figure
@@ -47,6 +49,35 @@ class BCConfig:
     """If > 0, cap the training samples seen per epoch (quick runs)."""
 
 
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or infinite; the checkpoints on disk are from before it did."""
+
+
+# the settings a resumed run must share with its checkpoint; epochs may grow and the
+# device may change, the dataset is compared by content (fingerprint)
+RESUME_SAME = ("batch_size", "lr", "val_fraction", "hidden", "log_std", "seed", "max_samples_per_epoch")
+
+
+def check_config(config: "BCConfig") -> None:
+    """Every number checked before any work: a bad one is refused, not trained on."""
+    def bad(name, must):
+        raise ValueError(f"BC {name}={getattr(config, name)!r}: must be {must}")
+
+    for name in ("epochs", "batch_size", "hidden"):
+        v = getattr(config, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            bad(name, "a whole number of at least 1")
+    if isinstance(config.max_samples_per_epoch, bool) or not isinstance(config.max_samples_per_epoch, int) \
+            or config.max_samples_per_epoch < 0:
+        bad("max_samples_per_epoch", "a whole number >= 0")
+    if not (isinstance(config.lr, (int, float)) and math.isfinite(config.lr) and config.lr > 0):
+        bad("lr", "a finite number > 0")
+    if not (isinstance(config.val_fraction, (int, float)) and 0.0 <= config.val_fraction < 1.0):
+        bad("val_fraction", "in [0, 1)")
+    if len(config.log_std) != 2 or not all(math.isfinite(float(x)) for x in config.log_std):
+        bad("log_std", "two finite numbers (steer, throttle)")
+
+
 PRESETS = {
     # the paper's input size: 256x144 cameras
     "paper": dict(camera_size=(256, 144), record_noise=0.2, epochs=30),
@@ -62,40 +93,78 @@ def _camera_dict(ds: DemoDataset) -> dict:
     return ds.camera_config
 
 
+def _write_log(path: Path, log: list[dict]) -> None:
+    # the whole log from the checkpoint's copy, atomically: log.jsonl and last.pt agree
+    # even after a kill between the two writes (a resume rewrites it from last.pt)
+    atomic.write_text(path, "".join(atomic.dumps_strict(e) + "\n" for e in log))
+
+
+def _check_resume(ck: dict, config: BCConfig, ds: DemoDataset, last: Path) -> None:
+    had = ck["config"]
+    fp = ck.get("dataset_fingerprint")
+    if fp is None:  # a checkpoint from before fingerprints: the path is all there is
+        if Path(had["dataset"]).resolve() != Path(config.dataset).resolve():
+            raise ValueError(f"{last} was trained on {had['dataset']}, not {config.dataset}; "
+                             "use another --out or delete it")
+    elif fp != ds.fingerprint:
+        raise ValueError(f"{last} was trained on another dataset (fingerprint {fp}) than {config.dataset} "
+                         f"({ds.fingerprint}): the file at that path has other content now; use another "
+                         f"--out, or delete {last.parent} to start over")
+    diff = [f"{k}: {had.get(k)!r} in the checkpoint, {getattr(config, k)!r} now" for k in RESUME_SAME
+            if _norm(had.get(k)) != _norm(getattr(config, k))]
+    if diff:
+        raise ValueError(f"cannot resume {last} with other settings ({'; '.join(diff)}); rerun with the "
+                         f"checkpoint's values, or use another --out to train with the new ones")
+
+
+def _norm(v):
+    return list(v) if isinstance(v, (tuple, list)) else v
+
+
 def train_bc(config: BCConfig, progress: bool = True) -> dict:
-    """Train; resumes from out/last.pt when it exists for the same dataset. Returns a summary."""
-    out = Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(config.seed)
+    """Train; resumes from out/last.pt when it exists for the same dataset (by content) and
+    the same settings. A loss that becomes non-finite stops the run with TrainingDiverged and
+    leaves the last good checkpoints. Returns a summary."""
+    check_config(config)
+    device = resolve_device(config.device)
+    out = atomic.check_output_dir(config.out)
     ds = DemoDataset(config.dataset)
     cam = _camera_dict(ds)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(config.seed)
     train_idx, val_idx = ds.split(config.val_fraction, config.seed)
     if not len(val_idx):
         val_idx = train_idx
-    policy = PolicyNetwork(cam["height"], cam["width"], config.hidden, tuple(config.log_std)).to(config.device)
+    policy = PolicyNetwork(cam["height"], cam["width"], config.hidden, tuple(config.log_std)).to(device)
     optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr)
     start_epoch, best_val, log = 0, float("inf"), []
 
     last = out / "last.pt"
     if last.exists():
-        ck = load_checkpoint(last, config.device)
-        if ck["config"]["dataset"] != config.dataset:
-            raise ValueError(f"{last} was trained on {ck['config']['dataset']}, not {config.dataset}; "
-                             "use another --out or delete it")
+        ck = load_checkpoint(last, device)
+        _check_resume(ck, config, ds, last)
         policy.load_state_dict(ck["policy"])
         optimizer.load_state_dict(ck["optimizer"])
         start_epoch, best_val, log = ck["epoch"] + 1, ck["best_val"], ck["log"]
         print(f"resuming from {last} at epoch {start_epoch}")
+    _write_log(out / "log.jsonl", log)
 
     def payload(epoch):
         return {"kind": "bc", "config": dataclasses.asdict(config), "camera": cam, "epoch": epoch,
                 "observation_spec": {"cameras": [3, cam["height"], cam["width"], 3], "speed": [1],
                                      "target": [2], "command": [6]},
-                "policy": policy.state_dict(), "best_val": best_val, "log": log, "task": ds.task}
+                "policy": policy.state_dict(), "best_val": best_val, "log": log, "task": ds.task,
+                "dataset_fingerprint": ds.fingerprint}
 
     def batches(idx, shuffle, seed):
         for obs, actions in ds.batches(idx, config.batch_size, shuffle=shuffle, seed=seed):
-            yield to_tensors(obs, config.device), torch.from_numpy(actions).to(config.device)
+            yield to_tensors(obs, device), torch.from_numpy(actions).to(device)
+
+    def diverged(epoch, what, value):
+        kept = (f"kept the last good checkpoint {last} (epoch {log[-1]['epoch']})" if log and last.exists()
+                else "no checkpoint was written")
+        return TrainingDiverged(f"training diverged at epoch {epoch}: the {what} became {value} "
+                                f"(lr {config.lr}); {kept}; lower --lr and train into a new --out")
 
     bar = tqdm(range(start_epoch, config.epochs), desc="train bc", unit="epoch", disable=not progress,
                initial=start_epoch, total=config.epochs)
@@ -104,11 +173,14 @@ def train_bc(config: BCConfig, progress: bool = True) -> dict:
         t0, seen, total = time.perf_counter(), 0, 0.0
         for obs, actions in batches(train_idx, True, config.seed + epoch):
             loss = -policy.log_prob(obs, actions).mean()
+            value = loss.item()
+            if not math.isfinite(value):
+                raise diverged(epoch, "training loss", value)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
             seen += len(actions)
-            total += loss.item() * len(actions)
+            total += value * len(actions)
             if config.max_samples_per_epoch and seen >= config.max_samples_per_epoch:
                 break
         train_time = time.perf_counter() - t0
@@ -116,17 +188,18 @@ def train_bc(config: BCConfig, progress: bool = True) -> dict:
         with torch.no_grad():
             val = [(-policy.log_prob(o, a)).sum().item() for o, a in batches(val_idx, False, 0)]
         val_loss = sum(val) / len(val_idx)
+        if not math.isfinite(val_loss):  # the last step can break the weights after a finite loss
+            raise diverged(epoch, "validation loss", val_loss)
         entry = {"epoch": epoch, "train_loss": total / max(seen, 1), "val_loss": val_loss,
                  "samples_per_s": seen / train_time, "min_loss": policy.min_nll()}
         log.append(entry)
-        with open(out / "log.jsonl", "a") as f:
-            f.write(json.dumps(entry) + "\n")
         if val_loss < best_val:
             best_val = val_loss
             save_checkpoint(out / "best.pt", payload(epoch))
         ck = payload(epoch)
         ck["optimizer"] = optimizer.state_dict()
         save_checkpoint(last, ck)
+        _write_log(out / "log.jsonl", log)
         bar.set_postfix(train=f"{entry['train_loss']:.3f}", val=f"{val_loss:.3f}", sps=f"{entry['samples_per_s']:.0f}")
     bar.close()
     plot_losses(log, out / "loss.png")

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import mjdrive  # noqa: F401  (chooses the GL backend first)
+from mjdrive.cli_types import camera_dim
 
 
 def _save_png(path: Path, image) -> None:
@@ -79,8 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("snapshot", help="render the cameras and a top-down view of a town")
     p.add_argument("--town", default="town01")
     p.add_argument("--out", default="out/snapshot")
-    p.add_argument("--width", type=int, default=256)
-    p.add_argument("--height", type=int, default=144)
+    p.add_argument("--width", type=camera_dim, default=256)
+    p.add_argument("--height", type=camera_dim, default=144)
     p.add_argument("--pretty", action="store_true", help="shadows and MSAA (slow on a CPU)")
     p.set_defaults(func=cmd_snapshot)
 

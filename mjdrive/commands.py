@@ -3,11 +3,26 @@
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
+
+from mjdrive.cli_types import camera_dim, nonneg_float, nonneg_int, positive_float, positive_int
+
+
+def _wrote(*paths) -> None:
+    """Print `wrote P` only for files that exist; a promised file that is missing is an error."""
+    missing = [str(p) for p in paths if not Path(p).is_file()]
+    if missing:
+        raise RuntimeError(f"expected output file(s) {', '.join(missing)} were not written")
+    for p in paths:
+        print(f"wrote {p}")
 
 
 def cmd_record(args) -> int:
+    from mjdrive.atomic import check_output_file
     from mjdrive.dataset import record
 
+    check_output_file(args.out)
     summary = record(args.task, args.episodes, args.out, seed=args.seed, camera_size=(args.width, args.height),
                      cameras=not args.no_cameras, steer_noise=args.noise)
     print(f"recorded {summary['episodes']} episodes, {summary['samples']} samples, "
@@ -21,12 +36,12 @@ def cmd_record(args) -> int:
 def add_subcommands(sub) -> None:
     p = sub.add_parser("record", help="record expert demonstrations to an HDF5 dataset")
     p.add_argument("--task", default="short_route")
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--out", required=True)
-    p.add_argument("--seed", type=int, default=0, help="episode k uses expert noise seed SEED+k")
-    p.add_argument("--width", type=int, default=256)
-    p.add_argument("--height", type=int, default=144)
-    p.add_argument("--noise", type=float, default=0.01, help="std of the expert's steering noise")
+    p.add_argument("--episodes", type=positive_int, default=10)
+    p.add_argument("--out", required=True, help="the HDF5 file to write (not a folder)")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="episode k uses expert noise seed SEED+k")
+    p.add_argument("--width", type=camera_dim, default=256)
+    p.add_argument("--height", type=camera_dim, default=144)
+    p.add_argument("--noise", type=nonneg_float, default=0.01, help="std of the expert's steering noise")
     p.add_argument("--no-cameras", action="store_true", help="state only (no images)")
     p.set_defaults(func=cmd_record)
     add_more_subcommands(sub)
@@ -43,29 +58,50 @@ def _logger(args):
 
 
 def cmd_evaluate(args) -> int:
-    from pathlib import Path
-
-    from mjdrive.evaluate import evaluate, format_table, load_agent, write_results
+    from mjdrive.atomic import check_output_dir, check_output_file
+    from mjdrive.evaluate import AgentCallError, AgentError, check_tasks, evaluate, format_table, load_agent
     from mjdrive.tasks import _network
     from mjdrive.viz import error_map_png
 
+    # every argument is checked before the first episode, so a typo in the last task name
+    # does not cost the episodes of the first
+    tasks = check_tasks(args.task)
+    out = check_output_dir(Path(args.out))
+    if args.rrd:
+        check_output_file(args.rrd, "--rrd")
+    results_path = out / "results.json"
+    if results_path.exists() and not args.resume:
+        previous = _read_json(results_path)
+        if previous is not None and not previous.get("complete", True):
+            raise ValueError(f"{results_path} holds an incomplete run; continue it with --resume, "
+                             f"or use another --out")
     agent = load_agent(args.agent)
     logger = _logger(args)
-    results = evaluate(agent, args.task, episodes=args.episodes, seed=args.seed, stochastic=args.stochastic,
-                       logger=logger, protocol=args.protocol)
-    out = Path(args.out)
-    path = write_results(results, out)
+    try:
+        results = evaluate(agent, tasks, episodes=args.episodes, seed=args.seed, stochastic=args.stochastic,
+                           logger=logger, protocol=args.protocol, out=out, resume=args.resume)
+    except (AgentCallError, AgentError) as exc:
+        n = len(_read_json(results_path).get("episodes", [])) if results_path.exists() else 0
+        print(f"mjdrive evaluate: error: {exc}", file=sys.stderr)
+        print(f"kept {n} finished episode(s) in {results_path} (marked incomplete); traceback in "
+              f"{out / 'error.log'}; fix the agent and rerun with --resume", file=sys.stderr)
+        return 1
+    finally:
+        if logger is not None:
+            logger.log_error_map()
+            logger.close()
     png = error_map_png(_network("town01"), results["episodes"], out / "error_map.png",
                         title=f"{results['agent']}: trajectories (yellow) and infractions (red)")
-    if logger is not None:
-        logger.log_error_map()
-        logger.close()
     print(format_table(results))
-    print(f"wrote {path}")
-    print(f"wrote {png}")
-    if args.rrd:
-        print(f"wrote {args.rrd}")
+    _wrote(results_path, png, *([args.rrd] if args.rrd else []))
     return 0
+
+
+def _read_json(path):
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def cmd_leaderboard(args) -> int:
@@ -110,12 +146,14 @@ def add_more_subcommands(sub) -> None:
     p = sub.add_parser("evaluate", help="leaderboard-style evaluation of an agent")
     p.add_argument("--agent", required=True, help="'expert', a .pt checkpoint or a Python file with an agent class")
     p.add_argument("--task", nargs="+", default=["short_route"])
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=positive_int, default=10, help="episodes per task")
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
     p.add_argument("--protocol", choices=["leaderboard", "paper"], default="leaderboard",
                    help="leaderboard: CARLA rules, drive on after collisions/invasions; paper: end at the first")
     p.add_argument("--out", required=True)
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted or failed run in --out after its finished episodes")
     _rerun_args(p)
     p.set_defaults(func=cmd_evaluate)
 
@@ -125,7 +163,7 @@ def add_more_subcommands(sub) -> None:
 
     p = sub.add_parser("view", help="replay a recorded demonstration into rerun")
     p.add_argument("dataset")
-    p.add_argument("--episode", type=int, default=0)
+    p.add_argument("--episode", type=nonneg_int, default=0)
     _rerun_args(p)
     p.set_defaults(func=cmd_view)
 
@@ -134,14 +172,17 @@ def cmd_train(args) -> int:
     import dataclasses
 
     from mjdrive.agents.bc import PRESETS, BCConfig, train_bc
+    from mjdrive.agents.device import resolve_device
+    from mjdrive.atomic import check_output_dir
 
     preset = PRESETS[args.preset]
+    check_output_dir(args.out)
     config = BCConfig(dataset=args.dataset, out=args.out, epochs=args.epochs or preset["epochs"],
-                      batch_size=args.batch_size, lr=args.lr, seed=args.seed, device=args.device)
+                      batch_size=args.batch_size, lr=args.lr, seed=args.seed, device=resolve_device(args.device))
     summary = train_bc(config)
     print(f"config: {json.dumps(dataclasses.asdict(config))}")
     print(f"best validation loss {summary['best_val_loss']:.4f}; {summary['samples_per_s']:.0f} samples/s")
-    print(f"wrote {summary['best']}\nwrote {summary['log']}\nwrote {summary['curve']}")
+    _wrote(summary["best"], summary["log"], summary["curve"])
     return 0
 
 
@@ -153,11 +194,11 @@ def add_train_subcommands(sub) -> None:
     b.add_argument("--out", required=True)
     b.add_argument("--preset", choices=["fast", "paper"], default="fast",
                    help="fast: 96x54 cameras, minutes on a CPU; paper: 256x144 (record the dataset to match)")
-    b.add_argument("--epochs", type=int, default=0, help="0: the preset's")
-    b.add_argument("--batch-size", type=int, default=128)
-    b.add_argument("--lr", type=float, default=3e-4)
-    b.add_argument("--seed", type=int, default=0)
-    b.add_argument("--device", default="cpu")
+    b.add_argument("--epochs", type=nonneg_int, default=0, help="0: the preset's")
+    b.add_argument("--batch-size", type=positive_int, default=128)
+    b.add_argument("--lr", type=positive_float, default=3e-4)
+    b.add_argument("--seed", type=nonneg_int, default=0)
+    b.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     b.set_defaults(func=cmd_train)
 
     from mjdrive.train_commands import add_rl_parsers  # ppo, gail, bcgail
@@ -176,8 +217,8 @@ def cmd_demo(args) -> int:
 def add_demo_subcommand(sub) -> None:
     p = sub.add_parser("demo", help="record, train BC, evaluate expert and BC on the short route (the main job)")
     p.add_argument("--out", default="out/demo")
-    p.add_argument("--episodes", type=int, default=10, help="expert demonstrations to record")
-    p.add_argument("--eval-episodes", type=int, default=10)
-    p.add_argument("--epochs", type=int, default=0, help="BC epochs (0: the fast preset's 40)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=positive_int, default=10, help="expert demonstrations to record")
+    p.add_argument("--eval-episodes", type=positive_int, default=10)
+    p.add_argument("--epochs", type=nonneg_int, default=0, help="BC epochs (0: the fast preset's 40)")
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.set_defaults(func=cmd_demo)

@@ -10,7 +10,14 @@ Layout of a dataset file (format "mjdrive-demos", version 1), N samples in E epi
     /rewards (N,) float32  /poses (N, 3) float64 [x, y, heading] of the car when observed
     /episodes/start (E,) int64, /episodes/length (E,), /episodes/seed (E,), /episodes/paper_score (E,)
     attrs: format, format_version, task, town_spec, camera_config, expert_config (JSON),
-           mjdrive_version, n_episodes, n_samples, infractions (JSON list per episode), complete
+           mjdrive_version, n_episodes, n_samples, infractions (JSON list per episode), complete,
+           fingerprint ("sha256:<hex>" of every array written, the episode table and the attrs
+           that define the data; `DemoDataset(path).fingerprint`)
+
+The fingerprint identifies a dataset by its content, not its path: the same file under another
+path has the same fingerprint, a file re-recorded at the same path with other data another.
+Files written before it existed get one computed on open from their attrs, episode table,
+array shapes and first and last chunks ("legacy-sha256:<hex>", weaker but stable).
 
 Samples are (observation, action) pairs: the observation the expert saw and the action it took.
 Files are written under `PATH.partial` and renamed when complete, so an interrupted recording
@@ -20,13 +27,16 @@ never leaves a file under the final name.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import math
 import os
 from pathlib import Path
 
 import numpy as np
 
 import mjdrive
+from mjdrive.atomic import check_output_file
 
 FORMAT, VERSION = "mjdrive-demos", 1
 OBS_KEYS = ("cameras", "speed", "target", "command")
@@ -35,6 +45,22 @@ CHUNK = 8
 
 class DatasetError(ValueError):
     """A dataset file that cannot be used as asked; the message names the fix."""
+
+
+# the attrs that say what the data is; the fingerprint covers them
+IDENTITY_ATTRS = ("format", "format_version", "task", "town_spec", "camera_config", "expert_config")
+
+
+def _hash_array(h, name: str, array: np.ndarray) -> None:
+    h.update(f"{name}|{array.dtype.str}|{array.shape[1:]}|{len(array)}".encode())
+    h.update(np.ascontiguousarray(array).tobytes())
+
+
+def _hash_identity(h, attrs, episodes: dict) -> None:
+    for key in IDENTITY_ATTRS:
+        h.update(f"{key}={attrs.get(key)!s}".encode())
+    for key in sorted(episodes):
+        _hash_array(h, f"episodes/{key}", np.asarray(episodes[key], dtype=np.int64))
 
 
 # -- recording ----------------------------------------------------------------------------------
@@ -55,6 +81,8 @@ class DatasetWriter:
         self.n = 0
         self.episodes: list[dict] = []
         self._sets = {}
+        # hashed as written: hashing the finished file would mean reading it all back
+        self._hash = hashlib.sha256()
 
     def _append(self, name, array, compress=False):
         array = np.asarray(array)
@@ -64,6 +92,7 @@ class DatasetWriter:
             self._sets[name] = self.f.create_dataset(name, shape=(0,) + array.shape[1:],
                                                      maxshape=(None,) + array.shape[1:],
                                                      dtype=array.dtype, **kwargs)
+        _hash_array(self._hash, name, array)
         ds = self._sets[name]
         ds.resize(ds.shape[0] + len(array), axis=0)
         ds[-len(array):] = array
@@ -87,10 +116,14 @@ class DatasetWriter:
     def close(self):
         """Finish the file and move it under its final name."""
         f = self.f
-        for key in ("start", "length", "seed", "paper_score"):
-            f.create_dataset(f"episodes/{key}", data=np.array([e[key] for e in self.episodes], dtype=np.int64))
+        table = {key: np.array([e[key] for e in self.episodes], dtype=np.int64)
+                 for key in ("start", "length", "seed", "paper_score")}
+        for key, column in table.items():
+            f.create_dataset(f"episodes/{key}", data=column)
+        _hash_identity(self._hash, f.attrs, table)
         f.attrs.update(n_episodes=len(self.episodes), n_samples=self.n,
-                       infractions=json.dumps([e["infractions"] for e in self.episodes]), complete=True)
+                       infractions=json.dumps([e["infractions"] for e in self.episodes]),
+                       fingerprint="sha256:" + self._hash.hexdigest(), complete=True)
         f.close()
         os.replace(self.partial, self.path)
 
@@ -104,6 +137,12 @@ class DatasetWriter:
 def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144), cameras: bool = True,
            steer_noise: float = 0.01, progress: bool = True) -> dict:
     """Record `episodes` expert episodes of `task` (seeds seed, seed+1, ...) into `out`."""
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+        raise ValueError(f"episodes must be a whole number of at least 1, got {episodes!r}")
+    if not (isinstance(steer_noise, (int, float)) and math.isfinite(steer_noise) and steer_noise >= 0):
+        raise ValueError(f"steer_noise must be a finite number >= 0, got {steer_noise!r}")
+    # checked before recording: a path that cannot take the file would lose the whole recording
+    check_output_file(out)
     import mjdrive.tasks
     from mjdrive.expert import Expert, ExpertConfig
     from mjdrive.scoring import paper_score
@@ -194,6 +233,26 @@ class DemoDataset:
         except (KeyError, OSError) as exc:
             raise DatasetError(f"{self.path} is damaged ({exc}); record it again") from exc
         self.infractions = json.loads(a["infractions"])
+        self.fingerprint = str(a["fingerprint"]) if "fingerprint" in a else self._legacy_fingerprint()
+
+    def _legacy_fingerprint(self) -> str:
+        h = hashlib.sha256()
+        _hash_identity(h, self.f.attrs, {k: self.f[f"episodes/{k}"][:] for k in self.f["episodes"]})
+        names = [f"observations/{k}" for k in sorted(self.f["observations"])] + ["actions", "executed_actions",
+                                                                               "rewards", "poses"]
+        for name in (n for n in names if n in self.f):
+            d = self.f[name]
+            _hash_array(h, name, self._read(name, 0, min(CHUNK, len(d))))
+            _hash_array(h, name, self._read(name, max(0, len(d) - CHUNK), len(d)))
+        return "legacy-sha256:" + h.hexdigest()
+
+    def _read(self, name: str, a: int, b: int) -> np.ndarray:
+        try:
+            return self.f[name][a:b]
+        except OSError as exc:  # h5py: a compressed chunk that does not inflate
+            raise DatasetError(f"{self.path} is damaged: samples {a}..{b - 1} of /{name} cannot be read "
+                               f"({exc}); record it again with `mjdrive record` (or copy it again if it "
+                               f"was transferred)") from None
 
     @property
     def n_episodes(self) -> int:
@@ -221,8 +280,7 @@ class DemoDataset:
         runs = [(int(r[0]), int(r[-1]) + 1) for r in np.split(idx, breaks) if len(r)]
 
         def read(name):
-            d = self.f[name]
-            return np.concatenate([d[a:b] for a, b in runs]) if runs else d[:0]
+            return np.concatenate([self._read(name, a, b) for a, b in runs]) if runs else self.f[name][:0]
 
         return {k: read(f"observations/{k}") for k in self.keys()}, read("actions")
 

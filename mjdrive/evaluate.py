@@ -14,8 +14,12 @@ wants; None for state-only agents).
 results.json schema (version 1): {"schema": "mjdrive-results/1", "agent": id, "mjdrive_version",
 "git_commit", "episodes": [{task, episode, seed, route, status, paper_score, paper_score_max,
 route_completion, infraction_penalty, driving_score, infractions_per_km, distance_driven, duration,
-infractions: [{kind, step, time, position, detail}]}], "global": {task: {n_episodes, paper_score,
-route_completion, driving_score, infraction_penalty: {mean, std}, infractions_per_km}}}.
+km_completed, infractions: [{kind, step, time, position, detail}]}], "global": {task: {n_episodes,
+paper_score, route_completion, driving_score, infraction_penalty: {mean, std}, infractions_per_km}}},
+plus "tasks", "episodes_per_task", "complete" (false while running or after a failure) and
+"error" (null, or {agent, task, episode, call, exception, message, log}). The file is strict JSON:
+a value that does not exist (a mean over no episodes) is null, never NaN. Infractions per km use
+km of route completed floored at 1 m (mjdrive.scoring.MIN_KM), in the episode and the summary.
 """
 
 from __future__ import annotations
@@ -25,12 +29,15 @@ import inspect
 import json
 import os
 import subprocess
+import traceback
 from pathlib import Path
 
 import numpy as np
 
 import mjdrive
-from mjdrive.scoring import score_episode
+from mjdrive import atomic
+from mjdrive.atomic import check_output_dir
+from mjdrive.scoring import infractions_per_km_of, score_episode
 
 SCHEMA = "mjdrive-results/1"
 METRICS = ("paper_score", "route_completion", "driving_score", "infraction_penalty")
@@ -118,88 +125,226 @@ def git_commit() -> str | None:
         return None
 
 
-def run_episode(env, agent, logger=None, episode_name: str = ""):
-    """Drive one episode from the route start; returns (record, status)."""
+class AgentCallError(RuntimeError):
+    """An agent raised (or exited) inside one of its calls; names the agent, the call and where."""
+
+    def __init__(self, agent_name: str, call: str, where: str, exc: BaseException):
+        self.agent_name, self.call, self.where, self.exc = agent_name, call, where, exc
+        self.traceback = "".join(traceback.format_exception(exc))
+        super().__init__(f"agent {agent_name!r} raised {type(exc).__name__}: {exc} in {call}() ({where})")
+
+
+def agent_name(agent) -> str:
+    return getattr(agent, "name", None) or type(agent).__name__
+
+
+def _call(agent, call: str, where: str, *args):
+    # BaseException: an agent calling sys.exit() must not end the evaluation with status 0 and
+    # no results; Ctrl-C is the user's, not the agent's, and passes through.
+    try:
+        return getattr(agent, call)(*args)
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:
+        raise AgentCallError(agent_name(agent), call, where, exc) from exc
+
+
+def _check_action(agent, action, n: int, where: str) -> np.ndarray:
+    """The agent's action as a float array of the env's size, or an AgentError saying what came back."""
+    name = agent_name(agent)
+    if isinstance(action, (dict, str, bytes)) or action is None:
+        raise AgentError(f"agent {name!r} act() returned {type(action).__name__} ({where}); "
+                         f"return a sequence of {n} numbers [steer, throttle]")
+    try:
+        a = np.asarray(action, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise AgentError(f"agent {name!r} act() returned {type(action).__name__} that is not numbers ({where}): "
+                         f"{exc}; return [steer, throttle]") from None
+    if a.shape != (n,):
+        raise AgentError(f"agent {name!r} act() returned shape {a.shape} ({where}); return {n} numbers "
+                         f"[steer, throttle]")
+    if not np.all(np.isfinite(a)):
+        raise AgentError(f"agent {name!r} act() returned non-finite values {a.tolist()} ({where})")
+    return a
+
+
+def run_episode(env, agent, logger=None, episode_name: str = "", where: str = ""):
+    """Drive one episode from the route start; returns (record, status). Agent failures raise
+    AgentCallError / AgentError naming the agent, the call and the step."""
     ts = env.reset()
     if hasattr(agent, "bind_env"):
         agent.bind_env(env)
-    agent.reset()
+    _call(agent, "reset", where)
     if logger is not None:
         logger.begin_episode(episode_name, env)
+    n = env.action_spec().shape[0]
     step = 0
     while not ts.last():
-        action = agent.act(ts.observation)
+        at = f"{where}, step {step}" if where else f"step {step}"
+        action = _check_action(agent, _call(agent, "act", at, ts.observation), n, at)
         ts = env.step(action)
         step += 1
         if logger is not None:
-            logger.log_step(env, ts, np.asarray(action, dtype=float), step)
+            logger.log_step(env, ts, action, step)
     if logger is not None:
         logger.end_episode(env)
     return env.task.record, env.task.status
 
 
-def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool = False, logger=None,
-             progress: bool = True, protocol: str = "leaderboard") -> dict:
-    """Evaluate from the route start. protocol 'leaderboard' (default) follows CARLA: collisions
-    and lane invasions are penalised but the drive goes on; 'paper' ends at the first mistake.
-    The paper score (points before the first infraction) is the same under both."""
+def check_tasks(tasks) -> list[str]:
+    """The task names, all checked before any episode runs."""
     import mjdrive.tasks
-    from tqdm import tqdm
 
-    results = {"schema": SCHEMA, "agent": getattr(agent, "name", type(agent).__name__),
-               "mjdrive_version": mjdrive.__version__, "git_commit": git_commit(),
-               "stochastic": stochastic, "seed": seed, "protocol": protocol, "episodes": [], "global": {}}
-    cam = getattr(agent, "camera_size", (256, 144))
-    if logger is not None and cam is None:
-        cam = (256, 144)  # the recording shows the cameras even for state-only agents
-    bar = tqdm(total=len(tasks) * episodes, desc=f"evaluate {results['agent']}", unit="episode",
-               disable=not progress)
-    for task in tasks:
-        kwargs = dict(cameras=cam is not None, camera_size=cam, protocol=protocol)
-        if task == "random_route":
-            kwargs["split"] = "eval"
-        env = mjdrive.tasks.load(task, seed=seed, **kwargs)
-        agent.setup({"task": task, "camera_size": cam, "seed": seed, "stochastic": stochastic})
-        for k in range(episodes):
-            prefix = getattr(logger, "episode_prefix", "")
-            record, status = run_episode(env, agent, logger, f"{prefix + '_' if prefix else ''}{task}_{k}")
-            scores = score_episode(record)
-            results["episodes"].append({
-                "task": task, "episode": k, "seed": seed + k, "route": record.route.name, "status": status,
-                **{key: (round(v, 4) if isinstance(v, float) else v) for key, v in scores.items()},
-                "infractions": [i.to_dict() for i in record.infractions],
-                "trajectory": record.positions[:: max(1, len(record.positions) // 400)].round(2).tolist(),
-            })
-            bar.update(1)
-    bar.close()
-    for task in tasks:
+    if isinstance(tasks, str):
+        tasks = [tasks]
+    tasks = list(tasks)
+    if not tasks:
+        raise ValueError("no task given; valid tasks: " + ", ".join(mjdrive.tasks.ALL_TASKS))
+    unknown = [t for t in tasks if t not in mjdrive.tasks.ALL_TASKS]
+    if unknown:
+        raise ValueError(f"unknown task(s) {', '.join(map(repr, unknown))}; valid tasks: "
+                         f"{', '.join(mjdrive.tasks.ALL_TASKS)}")
+    if len(set(tasks)) != len(tasks):
+        raise ValueError(f"task list {tasks} names a task twice; name each once")
+    return tasks
+
+
+def summarize(results: dict) -> dict:
+    """Per-task summary of the finished episodes; strict-JSON values only (null for none)."""
+    out = {}
+    for task in results.get("tasks") or sorted({e["task"] for e in results["episodes"]}):
         eps = [e for e in results["episodes"] if e["task"] == task]
         g = {"n_episodes": len(eps)}
         for m in METRICS:
             vals = np.array([e[m] for e in eps], dtype=float)
-            g[m] = {"mean": round(float(vals.mean()), 4), "std": round(float(vals.std()), 4)}
-        km = sum(e["distance_driven"] for e in eps) / 1000.0
+            g[m] = ({"mean": round(float(vals.mean()), 4), "std": round(float(vals.std()), 4)}
+                    if len(vals) else {"mean": None, "std": None})
+        km = sum(e.get("km_completed", e["distance_driven"] / 1000.0) for e in eps)
         n_inf = sum(len(e["infractions"]) for e in eps)
-        g["infractions_per_km"] = round(n_inf / km, 4) if km > 0 else 0.0
-        g["paper_score_max"] = eps[0]["paper_score_max"] if eps else 0
-        results["global"][task] = g
+        g["infractions_per_km"] = round(infractions_per_km_of(n_inf, km), 4) if eps else None
+        g["paper_score_max"] = eps[0]["paper_score_max"] if eps else None
+        out[task] = g
+    return out
+
+
+RESUME_KEYS = ("agent", "tasks", "episodes_per_task", "seed", "stochastic", "protocol")
+
+
+def _resume_from(path: Path, fresh: dict) -> dict:
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"cannot resume from {path}: {exc}; use another --out or delete it") from exc
+    if old.get("schema") != SCHEMA:
+        raise ValueError(f"cannot resume from {path}: not an mjdrive results file; use another --out")
+    diff = [f"{k}: {old.get(k)!r} there, {fresh[k]!r} now" for k in RESUME_KEYS if old.get(k) != fresh[k]]
+    if diff:
+        raise ValueError(f"cannot resume {path}: it was run with other settings ({'; '.join(diff)}); "
+                         f"rerun with the same settings, or use another --out")
+    fresh["episodes"] = [e for e in old["episodes"]]
+    return fresh
+
+
+def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool = False, logger=None,
+             progress: bool = True, protocol: str = "leaderboard", out=None, resume: bool = False) -> dict:
+    """Evaluate from the route start. protocol 'leaderboard' (default) follows CARLA: collisions
+    and lane invasions are penalised but the drive goes on; 'paper' ends at the first mistake.
+    The paper score (points before the first infraction) is the same under both.
+
+    With `out`, OUT/results.json is rewritten (atomically) after every episode with
+    "complete": false until the last one; an agent that fails leaves the finished episodes, an
+    "error" entry (agent, task, episode, call, exception) and OUT/error.log (the traceback), and
+    `resume=True` continues after the finished episodes (same agent and settings only).
+    Episode k of a task starts from the same state whether run fresh or resumed; an agent's
+    own random state is not restored."""
+    import mjdrive.tasks
+    from mjdrive.tasks import PROTOCOLS
+    from tqdm import tqdm
+
+    tasks = check_tasks(tasks)
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+        raise ValueError(f"episodes must be a whole number of at least 1, got {episodes!r}")
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}")
+    out = None if out is None else check_output_dir(out)
+    name = agent_name(agent)
+    results = {"schema": SCHEMA, "agent": name, "mjdrive_version": mjdrive.__version__,
+               "git_commit": git_commit(), "stochastic": stochastic, "seed": seed, "protocol": protocol,
+               "tasks": tasks, "episodes_per_task": int(episodes), "complete": False, "error": None,
+               "episodes": [], "global": {}}
+    if resume and out is not None and (out / "results.json").exists():
+        results = _resume_from(out / "results.json", results)
+    done = {(e["task"], e["episode"]) for e in results["episodes"]}
+    cam = getattr(agent, "camera_size", (256, 144))
+    if logger is not None and cam is None:
+        cam = (256, 144)  # the recording shows the cameras even for state-only agents
+
+    def save():
+        results["global"] = summarize(results)
+        if out is not None:
+            write_results(results, out)
+
+    bar = tqdm(total=len(tasks) * episodes, desc=f"evaluate {name}", unit="episode", disable=not progress,
+               initial=len(done))
+    task, k = tasks[0], 0
+    try:
+        for task in tasks:
+            if all((task, j) in done for j in range(episodes)):
+                continue
+            kwargs = dict(cameras=cam is not None, camera_size=cam, protocol=protocol)
+            if task == "random_route":
+                kwargs["split"] = "eval"
+            env = mjdrive.tasks.load(task, seed=seed, **kwargs)
+            k = 0
+            _call(agent, "setup", f"task {task}",
+                  {"task": task, "camera_size": cam, "seed": seed, "stochastic": stochastic})
+            for k in range(episodes):
+                if (task, k) in done:
+                    env.reset()  # the next episode starts where a fresh run's would (route draws)
+                    continue
+                prefix = getattr(logger, "episode_prefix", "")
+                record, status = run_episode(env, agent, logger, f"{prefix + '_' if prefix else ''}{task}_{k}",
+                                             where=f"task {task}, episode {k}")
+                scores = score_episode(record)
+                results["episodes"].append({
+                    "task": task, "episode": k, "seed": seed + k, "route": record.route.name, "status": status,
+                    **{key: (round(v, 6 if key == "km_completed" else 4) if isinstance(v, float) else v)
+                       for key, v in scores.items()},
+                    "infractions": [i.to_dict() for i in record.infractions],
+                    "trajectory": record.positions[:: max(1, len(record.positions) // 400)].round(2).tolist(),
+                })
+                save()
+                bar.update(1)
+    except BaseException as exc:
+        results["error"] = {"agent": name, "task": task, "episode": k,
+                            "call": getattr(exc, "call", None),
+                            "exception": f"{type(exc).__name__}: {exc}" if not isinstance(exc, AgentCallError)
+                            else f"{type(exc.exc).__name__}: {exc.exc}",
+                            "message": str(exc) or type(exc).__name__}
+        if out is not None:
+            tb = exc.traceback if isinstance(exc, AgentCallError) else "".join(traceback.format_exception(exc))
+            atomic.write_text(out / "error.log", f"{results['error']['message']}\n\n{tb}")
+            results["error"]["log"] = str(out / "error.log")
+        save()
+        raise
+    finally:
+        bar.close()
+    results["complete"] = True
+    save()
     return results
 
 
 def write_results(results: dict, out_dir) -> Path:
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "results.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(results, indent=1))
-    os.replace(tmp, path)
-    return path
+    """OUT/results.json, atomically, as strict JSON (RFC 8259: no NaN or Infinity)."""
+    return atomic.write_json(Path(out_dir) / "results.json", results)
 
 
 def format_table(results: dict) -> str:
     rows = [f"agent: {results['agent']}",
             f"{'task':14s} {'episodes':>8s} {'paper score':>16s} {'completion %':>16s} {'driving score':>16s} {'inf/km':>7s}"]
     for task, g in results["global"].items():
+        if not g["n_episodes"]:
+            continue
         ps = f"{g['paper_score']['mean']:.1f}±{g['paper_score']['std']:.1f}/{g['paper_score_max']}"
         rc = f"{g['route_completion']['mean']:.1f}±{g['route_completion']['std']:.1f}"
         ds = f"{g['driving_score']['mean']:.1f}±{g['driving_score']['std']:.1f}"
@@ -229,8 +374,12 @@ def leaderboard(paths) -> str:
             "| --- | --- | ---: | ---: | ---: | ---: |"]
     for r in (r for p in paths for r in load_results(p)):
         for task, g in r["global"].items():
+            if not g["n_episodes"]:
+                continue
+
             def ms(m):
                 return f"{g[m]['mean']:.1f} ± {g[m]['std']:.1f}"
-            rows.append(f"| {r['agent']} | {task} | {g['n_episodes']} | {ms('paper_score')} / {g['paper_score_max']} "
+            agent = r["agent"] if r.get("complete", True) else f"{r['agent']} (incomplete)"
+            rows.append(f"| {agent} | {task} | {g['n_episodes']} | {ms('paper_score')} / {g['paper_score_max']} "
                         f"| {ms('route_completion')} | {ms('driving_score')} |")
     return "\n".join(rows)

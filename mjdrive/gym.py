@@ -43,6 +43,7 @@ class MjDriveEnv(gymnasium.Env):
         a = self.dm_env.action_spec()
         self.action_space = spaces.Box(a.minimum.astype(np.float32), a.maximum.astype(np.float32), a.shape, np.float32)
         self._renderer = None
+        self._needs_reset = True
 
     def _obs(self, timestep):
         return {k: np.asarray(v, dtype=self.observation_space[k].dtype) for k, v in timestep.observation.items()}
@@ -56,12 +57,20 @@ class MjDriveEnv(gymnasium.Env):
         super().reset(seed=seed)
         if seed is not None:  # reseeds the task's start and route draws
             self.dm_env.task._random = np.random.RandomState(seed)
-        return self._obs(self.dm_env.reset()), self._info()
+        obs = self._obs(self.dm_env.reset())
+        self._needs_reset = False
+        return obs, self._info()
 
     def step(self, action):
+        if self._needs_reset:
+            # the dm_env underneath would silently start a new episode (reward None)
+            raise gymnasium.error.ResetNeeded(
+                "step() called before reset() or after the episode ended (terminated or truncated); "
+                "call env.reset() first")
         ts = self.dm_env.step(action)
         terminated = bool(ts.last() and ts.discount == 0.0)
         truncated = bool(ts.last() and not terminated)
+        self._needs_reset = terminated or truncated
         return self._obs(ts), float(ts.reward), terminated, truncated, self._info()
 
     def render(self):

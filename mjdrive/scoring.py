@@ -4,13 +4,14 @@
 - route completion R (%): route length up to the last dense point passed; 100 when more than
   99% is done and the car ended within 10 m of the goal (CARLA leaderboard);
 - infraction penalty P = prod p_j^n_j with the CARLA leaderboard 2.0 coefficients;
-- driving score = R * P; infractions per km driven on the route.
+- driving score = R * P; infractions per km of route completed, with the distance floored at
+  MIN_KM (1 m, as the CARLA leaderboard does) so that an agent that never moves gets a large
+  finite number, never infinity. The episode and the per-task summary use the same function.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
@@ -113,9 +114,22 @@ def driving_score(completion: float, penalty: float) -> float:
     return completion * penalty
 
 
+MIN_KM = 0.001
+
+
+def km_completed(route_length: float, completion: float) -> float:
+    """Kilometres of the route completed (route length in metres, completion in %)."""
+    return max(0.0, route_length / 1000.0 * completion / 100.0)
+
+
 def infractions_per_km(n_infractions: int, route_length: float, completion: float) -> float:
-    km = route_length / 1000.0 * completion / 100.0
-    return n_infractions / km if km > 0 else (math.inf if n_infractions else 0.0)
+    """Infractions per km of route completed; always finite (see MIN_KM)."""
+    return infractions_per_km_of(n_infractions, km_completed(route_length, completion))
+
+
+def infractions_per_km_of(n_infractions: int, km: float) -> float:
+    """n / max(km, MIN_KM): one definition for an episode and for a sum of episodes."""
+    return n_infractions / max(float(km), MIN_KM)
 
 
 def score_episode(record: EpisodeRecord) -> dict:
@@ -130,6 +144,7 @@ def score_episode(record: EpisodeRecord) -> dict:
         "infraction_penalty": penalty,
         "driving_score": driving_score(completion, penalty),
         "infractions_per_km": infractions_per_km(len(record.infractions), record.route.length, completion),
+        "km_completed": km_completed(record.route.length, completion),
         "distance_driven": record.distance_driven,
         "duration": float(record.times[-1] - record.times[0]) if len(record.times) else 0.0,
     }

@@ -7,7 +7,8 @@ import math
 
 import numpy as np
 
-from mjdrive._gl import rendering_error
+from mjdrive import glcheck
+from mjdrive._gl import check_rendering_possible, rendering_error
 
 CAMERA_NAMES = ("cam_left", "cam_center", "cam_right")
 
@@ -95,13 +96,16 @@ def make_renderer(model, width: int, height: int):
     """
     import mujoco
 
+    check_rendering_possible()
+    glcheck.check_can_create_context()  # a forked child would deadlock in mjr_makeContext
     g = model.vis.global_
     saved = (g.offwidth, g.offheight)
     g.offwidth, g.offheight = width, height
+    glcheck.note_gl_context()
     try:
         return mujoco.Renderer(model, height=height, width=width)
-    except Exception as exc:  # any backend failure: missing library, no device...
-        raise rendering_error(exc) from exc
+    except Exception as exc:  # any backend failure: missing library, no device, too large...
+        raise rendering_error(exc, width, height) from exc
     finally:
         g.offwidth, g.offheight = saved
 

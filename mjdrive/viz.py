@@ -44,9 +44,14 @@ class RerunLogger:
 
         self.rr = rr
         self.rec = rr.RecordingStream(application_id)
+        self.rrd = Path(rrd) if rrd else None
+        self._rrd_partial = None
         if rrd:
-            Path(rrd).parent.mkdir(parents=True, exist_ok=True)
-            self.rec.save(rrd, default_blueprint=_blueprint())
+            # written under a temporary name and renamed by close(): a killed run leaves
+            # NAME.partial.rrd, never a truncated recording (no footer) under the final name
+            self.rrd.parent.mkdir(parents=True, exist_ok=True)
+            self._rrd_partial = self.rrd.with_name(self.rrd.stem + ".partial" + (self.rrd.suffix or ".rrd"))
+            self.rec.save(self._rrd_partial, default_blueprint=_blueprint())
         elif spawn:
             self.rec.spawn(default_blueprint=_blueprint())
         elif connect:
@@ -174,7 +179,10 @@ class RerunLogger:
 
     def close(self):
         self.rec.flush()
-        self.rec.disconnect()
+        self.rec.disconnect()  # drops the file sink: the footer is written and the file closed
+        if self._rrd_partial is not None and self._rrd_partial.exists():
+            self._rrd_partial.replace(self.rrd)
+            self._rrd_partial = None
 
 
 def error_map_png(network, episodes: list[dict], path, title: str = "") -> Path:
