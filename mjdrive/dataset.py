@@ -247,12 +247,23 @@ class DemoDataset:
         return "legacy-sha256:" + h.hexdigest()
 
     def _read(self, name: str, a: int, b: int) -> np.ndarray:
+        d = self.f[name]
         try:
-            return self.f[name][a:b]
+            return d[a:b]
         except OSError as exc:  # h5py: a compressed chunk that does not inflate
-            raise DatasetError(f"{self.path} is damaged: samples {a}..{b - 1} of /{name} cannot be read "
-                               f"({exc}); record it again with `mjdrive record` (or copy it again if it "
-                               f"was transferred)") from None
+            error = exc
+        # name the damaged chunk, not the whole request: read chunk by chunk until one fails
+        step = d.chunks[0] if d.chunks else max(1, b - a)
+        lo, hi = a, b
+        for c in range(a - a % step, b, step):
+            try:
+                d[max(a, c):min(b, c + step)]
+            except OSError as exc:
+                lo, hi, error = max(a, c), min(b, c + step), exc
+                break
+        raise DatasetError(f"{self.path} is damaged: samples {lo}..{hi - 1} of /{name} cannot be read "
+                           f"({error}); record it again with `mjdrive record` (or copy it again if it "
+                           f"was transferred)") from None
 
     @property
     def n_episodes(self) -> int:
