@@ -12,10 +12,10 @@ resumes from its last checkpoint.
 
 from __future__ import annotations
 
-import json
-import os
 import time
 from pathlib import Path
+
+from mjdrive import atomic
 
 
 def run_demo(out="out/demo", episodes: int = 10, eval_episodes: int = 10, epochs: int | None = None,
@@ -23,7 +23,7 @@ def run_demo(out="out/demo", episodes: int = 10, eval_episodes: int = 10, epochs
     from mjdrive.agents.bc import PRESETS, BCConfig, train_bc
     from mjdrive.agents.checkpoint import CheckpointAgent
     from mjdrive.dataset import DatasetError, DemoDataset, record
-    from mjdrive.evaluate import ExpertAgent, evaluate, format_table, leaderboard, write_results
+    from mjdrive.evaluate import ExpertAgent, evaluate, format_table, leaderboard
     from mjdrive.tasks import _network
     from mjdrive.viz import RerunLogger, error_map_png
 
@@ -60,8 +60,7 @@ def run_demo(out="out/demo", episodes: int = 10, eval_episodes: int = 10, epochs
     for agent in (ExpertAgent(), CheckpointAgent(bc["best"])):
         agent.name = "expert" if isinstance(agent, ExpertAgent) else "bc"
         logger.episode_prefix = agent.name
-        r = evaluate(agent, ["short_route"], episodes=eval_episodes, seed=seed, logger=logger)
-        write_results(r, out / agent.name)
+        r = evaluate(agent, ["short_route"], episodes=eval_episodes, seed=seed, logger=logger, out=out / agent.name)
         runs.append(r)
     logger.log_error_map()
     logger.close()
@@ -69,11 +68,9 @@ def run_demo(out="out/demo", episodes: int = 10, eval_episodes: int = 10, epochs
 
     print("[4/4] results", flush=True)
     combined = {"schema": "mjdrive-results-set/1", "results": runs, "timings_s": timings}
-    tmp = out / "results.json.tmp"
-    tmp.write_text(json.dumps(combined, indent=1))
-    os.replace(tmp, out / "results.json")
+    atomic.write_json(out / "results.json", combined)
     table = leaderboard([out / "expert", out / "bc"])
-    (out / "results.md").write_text(table + "\n")
+    atomic.write_text(out / "results.md", table + "\n")
     episodes_all = [dict(e, agent=r["agent"]) for r in runs for e in r["episodes"]]
     error_map_png(_network("town01"), episodes_all, out / "trajectories.png",
                   title="short_route: expert and BC trajectories (yellow), infractions (red)")

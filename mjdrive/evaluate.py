@@ -27,7 +27,6 @@ from __future__ import annotations
 import importlib.util
 import inspect
 import json
-import os
 import subprocess
 import traceback
 from pathlib import Path
