@@ -1,8 +1,9 @@
 """Self-describing checkpoints and the agent that drives from one.
 
-A checkpoint is a torch file holding a dict: format "mjdrive-agent" v1, kind ("bc"), the
-training config, camera config, observation spec, mjdrive version, the policy's state_dict and
-(for resuming) optimizer state, epoch and log. Writes are atomic (temp file + rename).
+A checkpoint is a torch file holding a dict: format "mjdrive-agent" v1, kind ("bc", "ppo",
+"gail", "bcgail"), the training config, camera config (None for a state-only policy),
+observation spec, mjdrive version, the policy's state_dict and (for resuming) optimizer state,
+progress and log; the learners add the critic, normalisers, rng states and actor snapshots. Writes are atomic (temp file + rename).
 """
 
 from __future__ import annotations
@@ -46,7 +47,8 @@ def load_checkpoint(path, device="cpu") -> dict:
 
 def policy_from_checkpoint(data: dict, device="cpu") -> PolicyNetwork:
     cam, cfg = data["camera"], data["config"]
-    net = PolicyNetwork(cam["height"], cam["width"], hidden=cfg["hidden"], log_std=tuple(cfg["log_std"]))
+    height, width = (cam["height"], cam["width"]) if cam else (None, None)
+    net = PolicyNetwork(height, width, hidden=cfg["hidden"], log_std=tuple(cfg["log_std"]))
     net.load_state_dict(data["policy"])
     return net.to(device).eval()
 
@@ -60,7 +62,7 @@ class CheckpointAgent:
         self.device = device
         self.policy = policy_from_checkpoint(self.data, device)
         cam = self.data["camera"]
-        self.camera_size = (cam["width"], cam["height"])
+        self.camera_size = (cam["width"], cam["height"]) if cam else None  # None: a state-only policy
         self.name = f"{self.data.get('kind', 'agent')}:{self.path.parent.name}/{self.path.stem}"
         self.stochastic = False
         self.generator = torch.Generator().manual_seed(0)

@@ -7,7 +7,8 @@ throttle and a linear value; it is a Gaussian with fixed log-std. The discrimina
 shape, its own parameters, the action as two more inputs, and one linear output.
 
 Inputs are normalised inside the modules, so callers pass raw observations: cameras uint8
-(B, 3, H, W, 3), speed (B, 1) m/s, target (B, 2) metres, command (B, 6).
+(B, 3, H, W, 3), speed (B, 1) m/s, target (B, 2) metres, command (B, 6). Networks built with
+`height=None` read no cameras (state-only tasks).
 """
 
 from __future__ import annotations
@@ -29,10 +30,20 @@ def conv_output_size(height: int, width: int, layers: int = 4) -> tuple[int, int
 
 
 class Encoder(nn.Module):
-    """Camera stack + measurements -> features (flattened conv map ++ scaled measurements)."""
+    """Camera stack + measurements -> features (flattened conv map ++ scaled measurements).
+    With `height=None` (state-only tasks, `cameras=False`) the features are the measurements.
 
-    def __init__(self, height: int, width: int):
+    `normalise(obs)` gives the network's real inputs (images as floats in [0, 1], stacked to 9
+    channels; the 9 scaled measurements) and `features(images, measurements)` maps them on; the
+    GAIL gradient penalty differentiates with respect to those inputs."""
+
+    def __init__(self, height: int | None, width: int | None):
         super().__init__()
+        self.height, self.width = height, width
+        if height is None:
+            self.conv = None
+            self.n_features = N_MEASUREMENTS
+            return
         h, w = conv_output_size(height, width)
         if h < 1 or w < 1:
             raise ValueError(f"cameras of {width}x{height} are too small for 4 stride-2 convolutions; "
@@ -42,24 +53,33 @@ class Encoder(nn.Module):
             layers += [nn.Conv2d(c_in, c_out, kernel_size=4, stride=2), nn.LeakyReLU()]
             c_in = c_out
         self.conv = nn.Sequential(*layers)
-        self.height, self.width = height, width
         self.n_features = 256 * h * w + N_MEASUREMENTS
 
     @staticmethod
     def measurements(obs) -> torch.Tensor:
         return torch.cat([obs["speed"] / SPEED_SCALE, obs["target"] / TARGET_SCALE, obs["command"]], dim=-1)
 
+    def normalise(self, obs) -> tuple[torch.Tensor | None, torch.Tensor]:
+        images = None
+        if self.conv is not None:
+            cams = obs["cameras"]  # (B, 3 views, H, W, 3) uint8
+            b = cams.shape[0]
+            images = cams.permute(0, 1, 4, 2, 3).reshape(b, 9, cams.shape[2], cams.shape[3]).float() / 255.0
+        return images, self.measurements(obs).float()
+
+    def features(self, images, measurements) -> torch.Tensor:
+        if self.conv is None:
+            return measurements
+        return torch.cat([self.conv(images).flatten(1), measurements], dim=-1)
+
     def forward(self, obs) -> torch.Tensor:
-        cams = obs["cameras"]  # (B, 3 views, H, W, 3) uint8
-        b = cams.shape[0]
-        x = cams.permute(0, 1, 4, 2, 3).reshape(b, 9, cams.shape[2], cams.shape[3]).float() / 255.0
-        return torch.cat([self.conv(x).flatten(1), self.measurements(obs).float()], dim=-1)
+        return self.features(*self.normalise(obs))
 
 
 class PolicyNetwork(nn.Module):
     """Actor-critic: mean steer (tanh), mean throttle (sigmoid), value; fixed log-std."""
 
-    def __init__(self, height: int = 144, width: int = 256, hidden: int = 512,
+    def __init__(self, height: int | None = 144, width: int | None = 256, hidden: int = 512,
                  log_std: tuple[float, float] = (-2.0, -3.2)):
         super().__init__()
         self.encoder = Encoder(height, width)
@@ -71,11 +91,16 @@ class PolicyNetwork(nn.Module):
         mean = torch.stack([torch.tanh(out[:, 0]), torch.sigmoid(out[:, 1])], dim=-1)
         return mean, out[:, 2]
 
-    def log_prob(self, obs, action) -> torch.Tensor:
-        mean, _ = self(obs)
-        std = self.log_std.exp()
-        z = (action - mean) / std
+    def gaussian_log_prob(self, mean, action) -> torch.Tensor:
+        z = (action - mean) / self.log_std.exp()
         return (-0.5 * z**2 - self.log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+    def log_prob(self, obs, action) -> torch.Tensor:
+        return self.gaussian_log_prob(self(obs)[0], action)
+
+    def log_prob_and_value(self, obs, action) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, value = self(obs)
+        return self.gaussian_log_prob(mean, action), value
 
     def min_nll(self) -> float:
         """The smallest -log pi(a|s) a fixed-std Gaussian can reach (mean exactly on a)."""
@@ -91,13 +116,17 @@ class PolicyNetwork(nn.Module):
 class Discriminator(nn.Module):
     """GAIL critic D(s, a): same shape as the policy, the action as two extra inputs."""
 
-    def __init__(self, height: int = 144, width: int = 256, hidden: int = 512):
+    def __init__(self, height: int | None = 144, width: int | None = 256, hidden: int = 512):
         super().__init__()
         self.encoder = Encoder(height, width)
         self.fc = nn.Sequential(nn.Linear(self.encoder.n_features + 2, hidden), nn.LeakyReLU(), nn.Linear(hidden, 1))
 
+    def score(self, images, measurements, action) -> torch.Tensor:
+        """D on the normalised inputs (Encoder.normalise) and the action."""
+        return self.fc(torch.cat([self.encoder.features(images, measurements), action.float()], dim=-1)).squeeze(-1)
+
     def forward(self, obs, action) -> torch.Tensor:
-        return self.fc(torch.cat([self.encoder(obs), action.float()], dim=-1)).squeeze(-1)
+        return self.score(*self.encoder.normalise(obs), action)
 
 
 def to_tensors(obs: dict, device="cpu") -> dict:
@@ -106,6 +135,8 @@ def to_tensors(obs: dict, device="cpu") -> dict:
 
     out = {}
     for k in ("cameras", "speed", "target", "command"):
+        if k not in obs:  # state-only observations have no cameras
+            continue
         v = np.asarray(obs[k])
         if k == "cameras" and v.ndim == 4 or k != "cameras" and v.ndim == 1:
             v = v[None]

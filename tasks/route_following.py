@@ -5,12 +5,20 @@ Observation (dict): `cameras` uint8 (3, H, W, 3) left/centre/right, `speed` (1,)
 RoadOption. Action: [steer in [-1, 1], throttle in [0, 1]] (+ brake in [0, 1] with
 `brake=True`); out-of-range values are clipped, non-finite ones raise ValueError.
 Reward: dense points newly crossed this step (the paper's score increment). The episode ends
-(discount 0) at the first infraction or when the route is completed.
+with discount 0 (gymnasium `terminated`) at a collision, lane invasion, off-road, deviation,
+physics divergence or route completion; the route timeout and the agent-blocked ending are
+truncations (discount 1, gymnasium `truncated`): the state is not terminal, so a learner
+bootstraps its value there. Both still count as infractions for scoring.
+
+`env.get_state()` / `env.set_state(state)` snapshot and restore an episode exactly (physics
+integration state, route progress, infraction monitor, the task's random state), so a training
+run resumed from a checkpoint continues bit-identically.
 """
 
 from __future__ import annotations
 
 import collections
+import copy
 import math
 
 import dm_env
@@ -37,6 +45,12 @@ RESTART_AT_INFRACTION = 0.9  # training mode: chance to restart where the last i
 # the paper score counts points up to the first infraction whatever the protocol).
 END_ON_ANY = KINDS
 END_ON_LEADERBOARD = (ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT, PHYSICS_DIVERGENCE)
+# Endings imposed by a clock, not by the state: the episode is cut, not finished (discount 1).
+TRUNCATIONS = (AGENT_BLOCKED, ROUTE_TIMEOUT)
+# The per-episode attributes of RouteTask that get_state/set_state carry (everything an episode
+# changes besides the physics).
+_EPISODE_FIELDS = ("route", "_restart_index", "step_count", "infractions", "new_points", "outside_lanes_m",
+                   "_active", "_last_collision", "_ended_by", "_positions", "_times", "_start_index")
 
 
 class RouteTask(base.Task):
@@ -228,9 +242,30 @@ class RouteTask(base.Task):
         return float(self.new_points)
 
     def get_termination(self, physics):
+        if self._ended_by in TRUNCATIONS and not self.tracker.done:
+            return 1.0
         if self._ended_by or self.tracker.done:
             return 0.0
         return None
+
+    # -- snapshots -----------------------------------------------------------------------------
+    def get_state(self) -> dict:
+        """Everything the current episode changed in the task (picklable; the physics apart)."""
+        state = {k: copy.deepcopy(getattr(self, k)) for k in _EPISODE_FIELDS if hasattr(self, k)}
+        state["tracker"] = (self.tracker.crossed, self.tracker.s, self.tracker.lateral)
+        state["monitor"] = (self.monitor.start_time, self.monitor.still_since)
+        state["random"] = self.random.get_state()
+        return state
+
+    def set_state(self, state: dict):
+        if state["route"] is not self.route:
+            self._set_route(state["route"])
+        for k in _EPISODE_FIELDS:
+            if k in state:
+                setattr(self, k, copy.deepcopy(state[k]))
+        self.tracker.crossed, self.tracker.s, self.tracker.lateral = state["tracker"]
+        self.monitor.start_time, self.monitor.still_since = state["monitor"]
+        self.random.set_state(state["random"])
 
     @property
     def status(self) -> str:
@@ -241,7 +276,39 @@ class RouteTask(base.Task):
 
 class RouteEnvironment(control.Environment):
     """dm_control's Environment, except that a physics divergence ends the episode with the
-    infraction `physics_divergence` instead of raising PhysicsError."""
+    infraction `physics_divergence` instead of raising PhysicsError, and that an episode can be
+    snapshot and restored (`get_state` / `set_state`)."""
+
+    def get_state(self) -> dict:
+        """A picklable snapshot of the episode in progress (call after reset or step)."""
+        import mujoco
+
+        if self._task.world is None:
+            raise RuntimeError("reset the environment before taking a snapshot")
+        m, d = self._physics.model.ptr, self._physics.data.ptr
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        physics = np.empty(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, physics, spec)
+        return {"physics": physics, "task": self._task.get_state(), "reset_next_step": self._reset_next_step,
+                "step_count": self._step_count}
+
+    def set_state(self, state: dict) -> dm_env.TimeStep:
+        """Restore a snapshot of get_state (of an environment of the same task); returns the
+        observation at that state as a MID step (FIRST when the snapshot was at a reset)."""
+        import mujoco
+
+        if self._task.world is None:
+            self.reset()
+        m, d = self._physics.model.ptr, self._physics.data.ptr
+        mujoco.mj_setState(m, d, np.asarray(state["physics"], dtype=np.float64), mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(m, d)  # derived quantities (positions, sensors) of the restored state
+        self._task.set_state(state["task"])
+        self._reset_next_step = state["reset_next_step"]
+        self._step_count = state["step_count"]
+        obs = self._task.get_observation(self._physics)
+        kind = dm_env.StepType.FIRST if self._task.step_count == 0 else dm_env.StepType.MID
+        return dm_env.TimeStep(kind, None if kind == dm_env.StepType.FIRST else 0.0,
+                               None if kind == dm_env.StepType.FIRST else 1.0, obs)
 
     def step(self, action):
         if self._reset_next_step:

@@ -25,3 +25,15 @@ def test_dict_observations_and_render():
     while not (terminated or truncated):
         obs, reward, terminated, truncated, info = env.step(np.array([0.0, 0.6], dtype=np.float32))
     assert terminated and info["infractions"]
+
+
+def test_route_timeout_is_truncated_not_terminated():
+    from mjdrive.infractions import InfractionConfig
+
+    env = gymnasium.make("mjdrive/ShortRoute-v0", cameras=False,
+                         infraction_config=InfractionConfig(timeout_per_metre=0.0, timeout_offset=1.0))
+    env.reset(seed=0)
+    terminated = truncated = False
+    while not (terminated or truncated):
+        _, _, terminated, truncated, info = env.step(np.array([0.0, 0.3], dtype=np.float32))
+    assert truncated and not terminated and info["status"] == "failed: route_timeout"

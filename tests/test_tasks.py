@@ -145,3 +145,54 @@ def test_physics_divergence_ends_the_episode_with_a_reason():
     assert env.task.infractions[-1].kind == "physics_divergence"
     assert set(ts.observation) == {"cameras", "speed", "target", "command"}
     assert env.step(np.array([0.0, 0.5])).first()  # and the next step starts a new episode
+
+
+def _same(a, b):
+    return all(x.step_type == y.step_type and x.reward == y.reward and x.discount == y.discount
+               and all(np.array_equal(x.observation[k], y.observation[k]) for k in x.observation)
+               for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize("name", ALL_TASKS)
+@pytest.mark.parametrize("cameras", [False, True])
+def test_a_snapshot_restores_the_episode_bit_for_bit(name, cameras):
+    """get_state in one env, set_state in another (other seed): the same actions then give the
+    same time steps, across the episode ends and training-mode restarts that follow."""
+    import pickle
+
+    kw = dict(SMALL, cameras=cameras, mode="training")
+    rng = np.random.default_rng(0)
+    actions = rng.uniform([-0.4, 0.3], [0.4, 1.0], (160, 2))
+    env = mjdrive.tasks.load(name, seed=3, **kw)
+    env.reset()
+    for a in actions[:30]:
+        env.step(a)
+    state = pickle.loads(pickle.dumps(env.get_state()))
+    first = [env.step(a) for a in actions[30:]]
+    assert sum(ts.last() for ts in first) >= 1  # the check spans an episode end
+    other = mjdrive.tasks.load(name, seed=99, **kw)
+    other.set_state(state)
+    assert _same(first, [other.step(a) for a in actions[30:]])
+
+
+def test_timeout_and_blocked_are_truncations_collisions_and_invasions_terminations():
+    from mjdrive.infractions import InfractionConfig
+
+    quick = InfractionConfig(timeout_per_metre=0.0, timeout_offset=1.0)  # 1 s to drive the route
+    env = mjdrive.tasks.load("short_route", cameras=False, infraction_config=quick)
+    ts = env.reset()
+    while not ts.last():
+        ts = env.step(np.array([0.0, 0.3]))
+    assert env.task.status == "failed: route_timeout" and ts.discount == 1.0  # cut, not finished
+    blocked = mjdrive.tasks.load("short_route", cameras=False,
+                                 infraction_config=InfractionConfig(blocked_time=2.0))
+    ts = blocked.reset()
+    while not ts.last():
+        ts = blocked.step(np.array([0.0, 0.0]))
+    assert blocked.task.status == "failed: agent_blocked" and ts.discount == 1.0
+    crash = mjdrive.tasks.load("short_route", cameras=False)
+    ts = crash.reset()
+    while not ts.last():
+        ts = crash.step(np.array([0.6, 0.8]))
+    assert crash.task.status.startswith("failed:") and ts.discount == 0.0
+    assert crash.task.infractions[0].kind in ("lane_invasion", "collision_layout", "off_road")

@@ -1,0 +1,53 @@
+"""BC-GAIL: GAIL whose policy loss is alpha * L_bc + (1 - alpha) * L_ppo on every PPO minibatch.
+
+L_bc = -E_expert[log pi(a|s)] on an expert minibatch drawn with each PPO minibatch; L_ppo is the
+clipped surrogate (the value loss keeps its full weight, so V learns from the first update).
+alpha starts at `alpha` and is multiplied by `alpha_decay` after every update (Jena et al. 2020),
+or halves every `alpha_half_life` updates when that is set.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from mjdrive.agents.gail import GAILConfig
+
+
+@dataclasses.dataclass
+class BCGAILConfig(GAILConfig):
+    algorithm = "bcgail"
+
+    out: str = "runs/bcgail"
+    """Folder for log.jsonl, curve.png, train.rrd, best.pt and last.pt."""
+    alpha: float = 1.0
+    """Initial weight of the BC loss (Jena et al.: 1)."""
+    alpha_decay: float = 0.5 ** 0.1
+    """Factor applied to alpha after every update (default: halved every 10 updates)."""
+    alpha_half_life: float = 0.0
+    """If > 0, updates over which alpha halves; overrides alpha_decay."""
+    bc_batch: int = 0
+    """Expert samples per BC minibatch; 0: the PPO minibatch size."""
+
+    def validate(self):
+        super().validate()
+        if not 0 <= self.alpha <= 1:
+            raise ValueError(f"alpha must be in [0, 1], got {self.alpha}")
+        if not 0 < self.alpha_decay <= 1:
+            raise ValueError(f"alpha_decay must be in (0, 1], got {self.alpha_decay}")
+        if self.alpha_half_life < 0 or self.bc_batch < 0:
+            raise ValueError("alpha_half_life and bc_batch must be >= 0")
+
+    def resolved(self):
+        out = super().resolved()
+        out.bc_batch = out.bc_batch or out.minibatch_size
+        return out
+
+    @property
+    def decay(self) -> float:
+        """The per-update factor on alpha."""
+        return 0.5 ** (1.0 / self.alpha_half_life) if self.alpha_half_life > 0 else self.alpha_decay
+
+
+def alpha_at(config: BCGAILConfig, updates: int) -> float:
+    """alpha after `updates` updates."""
+    return config.alpha * config.decay ** updates

@@ -1,0 +1,366 @@
+"""The training loop of PPO, GAIL and BC-GAIL, read top to bottom.
+
+    actors (N task processes, training mode) -> rollout (T x N) -> [GAIL: critic updates on
+    rollout + expert batches -> rewards from D] -> return normalisation -> GAE -> PPO epochs
+    [BC-GAIL: + alpha * BC loss on an expert minibatch] -> new weights -> actors.
+    Every `eval_every` updates: one deterministic episode from the route start on a separate
+    evaluator process -> log.jsonl, curve.png, train.rrd, best.pt.
+
+The learner owns all randomness under one seed: torch (weights, action sampling, the gradient
+penalty's mixes) and numpy (minibatches, expert batches); actor k's task is seeded with
+seed * 1000 + k. After every update it writes last.pt atomically: weights, optimisers, critic,
+normaliser, rng states, counters, the log and every actor's episode snapshot, so a run killed at
+any point and started again with the same command continues exactly where last.pt was written.
+
+log.jsonl, one JSON object per update:
+    update, interactions (cumulative env steps), wall_time (s since the run began, resumed runs
+    included), train_score (mean paper score of the stochastic training episodes that ended in
+    this rollout, or null), train_episodes, eval_score / eval_route_completion /
+    eval_driving_score / eval_status (deterministic evaluation from the route start, when run,
+    else null), policy_loss, value_loss, bc_loss, alpha (BC-GAIL), critic_loss, wasserstein,
+    gradient_penalty, d_expert / d_policy (mean critic output on expert and policy samples),
+    reward_mean (the reward PPO saw, after normalisation), interactions_per_s (this update, the
+    whole loop) and its split: env_s, inference_s, update_s, eval_s, other_s (seconds).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from mjdrive.actors import ActorFailure, Actors, ActorSpec
+from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
+from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint
+from mjdrive.agents.gail import Critic, GAILConfig
+from mjdrive.agents.networks import PolicyNetwork, to_tensors
+from mjdrive.agents.ppo import PPOConfig, ppo_loss
+from mjdrive.agents.rollout import ReturnNormaliser, collect, gae, stack_obs
+
+# What may differ between a run and its resumption: the budget, and where the learner runs.
+RESUMABLE_CHANGES = ("interactions", "device")
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss became non-finite; last.pt still holds the last good update."""
+
+
+# -- inputs ------------------------------------------------------------------------------------
+def resolve_device(name: str) -> str:
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"--device {name}: no CUDA device is available to this torch "
+                         f"({torch.__version__}); use --device cpu")
+    if not (name == "cpu" or name.startswith("cuda")):
+        raise ValueError(f"--device must be cpu or cuda[:N], got {name!r}")
+    return name
+
+
+def camera_dict(config: PPOConfig) -> dict | None:
+    from mjdrive.sensors import CameraConfig
+
+    size = config.camera_size
+    return None if size is None else CameraConfig(width=size[0], height=size[1]).to_dict()
+
+
+class ExpertData:
+    """Expert (observation, action) samples for the critic and the BC loss: the whole file in
+    memory when it fits in `memory_limit` bytes, else read from disk batch by batch."""
+
+    def __init__(self, path: str, camera: dict | None, memory_limit: float = 4e9):
+        from mjdrive.dataset import DemoDataset
+
+        self.ds = DemoDataset(path)
+        have = self.ds.camera_config
+        if camera is not None:
+            norm = (lambda d: json.loads(json.dumps(d)))
+            if have is None or norm(have) != norm(camera):
+                size = None if have is None else f"{have['width']}x{have['height']}"
+                raise ValueError(f"{path} has cameras {size}, the policy reads {camera['width']}x{camera['height']}: "
+                                 f"record the dataset with --width {camera['width']} --height {camera['height']} "
+                                 f"or pick the matching --preset")
+        self.keys = [k for k in self.ds.keys() if camera is not None or k != "cameras"]
+        self.n = self.ds.n_samples
+        self.fingerprint = getattr(self.ds, "fingerprint", None) or str(Path(path).resolve())
+        per_sample = sum(int(np.prod(self.ds.f[f"observations/{k}"].shape[1:])) * self.ds.f[f"observations/{k}"].dtype.itemsize
+                         for k in self.keys)
+        self.memory = None
+        if per_sample * self.n <= memory_limit:
+            obs, actions = self.ds.get(np.arange(self.n))
+            self.memory = ({k: obs[k] for k in self.keys}, actions)
+
+    def sample(self, n: int, rng: np.random.Generator) -> tuple[dict, np.ndarray]:
+        idx = np.sort(rng.integers(0, self.n, size=n))
+        if self.memory is not None:
+            obs, actions = self.memory
+            return {k: v[idx] for k, v in obs.items()}, actions[idx]
+        obs, actions = self.ds.get(idx)
+        return {k: obs[k] for k in self.keys}, actions
+
+
+def actor_specs(config: PPOConfig) -> tuple[list[ActorSpec], ActorSpec]:
+    size = config.camera_size
+    cams = dict(cameras=size is not None, camera_size=size)
+    train = [ActorSpec(config.task, config.seed * 1000 + k, dict(cams, mode="training", protocol="paper"))
+             for k in range(config.actors)]
+    kw = dict(cams, mode="evaluation", protocol=config.eval_protocol)
+    if config.task == "random_route":
+        kw["split"] = "eval"
+    return train, ActorSpec(config.task, config.seed * 1000 + 999, kw)
+
+
+# -- one PPO update ------------------------------------------------------------------------------
+def ppo_update(policy, optimizer, rollout, advantages, returns, config, rng, expert=None, alpha=0.0) -> dict:
+    """`epochs` passes over the rollout in minibatches; with `expert`, each minibatch's policy
+    loss is alpha * BC + (1 - alpha) * clipped surrogate (BC-GAIL)."""
+    n = rollout.n_steps
+    flat = lambda a: a.reshape(n)  # noqa: E731
+    old_lp, adv, ret = (torch.from_numpy(flat(x)) for x in (rollout.log_probs, advantages, returns))
+    actions = torch.from_numpy(rollout.actions.reshape(n, -1))
+    device = config.device
+    stats = {"policy_loss": [], "value_loss": [], "bc_loss": []}
+    policy.train()
+    for _ in range(config.epochs):
+        order = rng.permutation(n)
+        for start in range(0, n, config.minibatch_size):
+            idx = np.sort(order[start:start + config.minibatch_size])
+            obs = to_tensors(rollout.flat_obs(idx), device)
+            log_prob, value = policy.log_prob_and_value(obs, actions[idx].to(device))
+            surrogate, value_loss = ppo_loss(log_prob, old_lp[idx].to(device), adv[idx].to(device), value,
+                                             ret[idx].to(device), config.clip, config.value_coef)
+            policy_loss = surrogate
+            if expert is not None:
+                e_obs, e_act = expert.sample(config.bc_batch, rng)
+                bc = -policy.log_prob(to_tensors(e_obs, device), torch.from_numpy(e_act).to(device)).mean()
+                policy_loss = alpha * bc + (1 - alpha) * surrogate
+                stats["bc_loss"].append(bc.item())
+            loss = policy_loss + value_loss
+            if not torch.isfinite(loss):
+                raise TrainingDiverged(f"the PPO loss became {loss.item()} (policy {surrogate.item()}, value "
+                                       f"{value_loss.item()}); lower --lr, or resume from last.pt")
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), config.max_grad_norm)
+            optimizer.step()
+            stats["policy_loss"].append(surrogate.item())
+            stats["value_loss"].append(value_loss.item())
+    return {k: (float(np.mean(v)) if v else None) for k, v in stats.items()}
+
+
+def critic_update(critic, rollout, expert, config, rng, generator) -> dict:
+    stats = []
+    for _ in range(config.critic_updates):
+        idx = np.sort(rng.choice(rollout.n_steps, size=min(config.critic_batch, rollout.n_steps), replace=False))
+        e_obs, e_act = expert.sample(len(idx), rng)
+        s = critic.update(rollout.flat_obs(idx), rollout.actions.reshape(rollout.n_steps, -1)[idx], e_obs, e_act,
+                          generator)
+        if not math.isfinite(s["critic_loss"]):
+            raise TrainingDiverged(f"the critic loss became {s['critic_loss']}; lower --critic-lr, or resume "
+                                   "from last.pt")
+        stats.append(s)
+    return {k: float(np.mean([s[k] for s in stats])) for k in stats[0]} if stats else {}
+
+
+@torch.no_grad()
+def evaluation_episode(evaluator: Actors, policy, device) -> dict:
+    """One episode of the deterministic policy (the Gaussian's mean) from the route start."""
+    policy.eval()
+    obs = evaluator.reset()
+    while True:
+        mean, _ = policy(to_tensors(stack_obs(obs), device))
+        r = evaluator.step(mean.cpu().numpy())[0]
+        if r.episode is not None:
+            return r.episode
+        obs = [r.observation]
+
+
+# -- checkpoints -----------------------------------------------------------------------------------
+def _config_dict(config) -> dict:
+    return {"algorithm": config.algorithm, **dataclasses.asdict(config)}
+
+
+def _check_resume(ck: dict, config, fingerprint) -> None:
+    old, new = dict(ck["config"]), _config_dict(config)
+    diff = {k: (old.get(k), v) for k, v in new.items()
+            if k not in RESUMABLE_CHANGES and json.dumps(old.get(k)) != json.dumps(v)}
+    if diff:
+        named = "; ".join(f"{k}: {a!r} in the checkpoint, {b!r} now" for k, (a, b) in diff.items())
+        raise ValueError(f"{config.out}/last.pt was trained with other settings ({named}); resume with the "
+                         f"same settings, or train into another --out")
+    if ck.get("dataset_fingerprint") != fingerprint:
+        raise ValueError(f"{config.dataset} is not the dataset {config.out}/last.pt was trained on (its content "
+                         "differs); use the original file or another --out")
+
+
+# -- the run -------------------------------------------------------------------------------------
+def train(config: PPOConfig, progress: bool = True) -> dict:
+    """Train; resumes from out/last.pt when it exists. Returns a summary."""
+    from mjdrive.agents.report import plot_curve, write_training_rrd
+
+    config = config.resolved()
+    device = resolve_device(config.device)
+    gail = isinstance(config, GAILConfig)
+    bcgail = isinstance(config, BCGAILConfig)
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    camera = camera_dict(config)
+    height, width = (camera["height"], camera["width"]) if camera else (None, None)
+    expert = ExpertData(config.dataset, camera) if gail else None
+    print(f"{config.algorithm} config: {json.dumps(_config_dict(config))}", flush=True)
+
+    # networks, optimisers, normaliser, randomness
+    torch.manual_seed(config.seed)
+    policy = PolicyNetwork(height, width, config.hidden, config.log_std).to(device)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr, eps=config.adam_eps)
+    critic = (Critic(height, width, config.critic_hidden, config.critic_lr, config.critic_betas, config.gp_weight,
+                     config.reward, device) if gail else None)
+    normaliser = ReturnNormaliser(config.actors, config.gamma)
+    rng = np.random.default_rng(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)
+    updates, interactions, wall, best, log, evals, actor_states = 0, 0, 0.0, -math.inf, [], [], None
+
+    last = out / "last.pt"
+    if last.exists():
+        ck = load_checkpoint(last, device)
+        _check_resume(ck, config, expert.fingerprint if expert else None)
+        policy.load_state_dict(ck["policy"])
+        optimizer.load_state_dict(ck["optimizer"])
+        if critic is not None:
+            critic.load_state_dict(ck["critic"])
+        normaliser.load_state_dict(ck["normaliser"])
+        rng.bit_generator.state = ck["numpy_rng"]
+        generator.set_state(ck["torch_rng"])
+        updates, interactions, wall, best = ck["updates"], ck["interactions"], ck["wall_time"], ck["best_eval"]
+        log, evals, actor_states = ck["log"], ck["evals"], ck["actors"]
+        print(f"resuming from {last} at update {updates} ({interactions} interactions)", flush=True)
+    elif config.init:
+        init = load_checkpoint(config.init, device)
+        if init.get("camera") != camera:
+            raise ValueError(f"{config.init} reads cameras {init.get('camera')}, this run {camera}: pick the "
+                             "matching --preset")
+        policy.load_state_dict(init["policy"])
+        print(f"initialised the policy from {config.init}", flush=True)
+    _write_log(out / "log.jsonl", log)  # the log agrees with the checkpoint, whatever happened after it
+
+    def payload(best_only=False) -> dict:
+        data = {"kind": config.algorithm, "config": _config_dict(config), "camera": camera, "task": config.task,
+                "observation_spec": {**({"cameras": [3, height, width, 3]} if camera else {}), "speed": [1],
+                                     "target": [2], "command": [6]},
+                "policy": policy.state_dict(), "updates": updates, "interactions": interactions,
+                "best_eval": best, "eval": evals[-1] if evals else None}
+        if best_only:
+            return data
+        return {**data, "optimizer": optimizer.state_dict(), "critic": critic.state_dict() if critic else None,
+                "normaliser": normaliser.state_dict(), "numpy_rng": rng.bit_generator.state,
+                "torch_rng": generator.get_state(), "wall_time": wall, "log": log, "evals": evals,
+                "actors": actor_states, "dataset_fingerprint": expert.fingerprint if expert else None}
+
+    train_specs, eval_spec = actor_specs(config)
+    steps_per_actor = config.timesteps_per_update // config.actors
+    bar = tqdm(total=config.interactions, initial=min(interactions, config.interactions), unit="step",
+               desc=f"train {config.algorithm} {config.task}", disable=not progress, smoothing=0.3)
+    t_start = time.perf_counter() - wall
+    try:
+        with Actors(train_specs, timeout=config.actor_timeout) as actors, \
+                Actors([eval_spec], timeout=config.actor_timeout) as evaluator:
+            obs = actors.set_state(actor_states) if actor_states else actors.reset()
+            if actor_states is None:
+                actor_states = actors.get_state()
+                wall = time.perf_counter() - t_start
+                save_checkpoint(last, payload())  # a failure before the first update resumes from here
+            while interactions < config.interactions:
+                t0 = time.perf_counter()
+                rollout, obs = collect(actors, policy, obs, steps_per_actor, generator, device)
+                t1 = time.perf_counter()
+                entry = {}
+                if gail:  # the critic learns first; its rewards then drive PPO
+                    entry.update(critic_update(critic, rollout, expert, config, rng, generator))
+                    rewards = critic.rewards(rollout.flat_obs(slice(None)),
+                                             rollout.actions.reshape(rollout.n_steps, -1)).reshape(rollout.dones.shape)
+                else:
+                    rewards = rollout.env_rewards
+                if config.normalize_reward:
+                    rewards = normaliser(rewards, rollout.dones)
+                advantages, returns = gae(rewards, rollout.values, rollout.dones, rollout.trunc_values,
+                                          rollout.last_values, config.gamma, config.gae_lambda)
+                alpha = alpha_at(config, updates) if bcgail else None
+                entry.update(ppo_update(policy, optimizer, rollout, advantages, returns, config, rng,
+                                        expert if bcgail else None, alpha or 0.0))
+                updates += 1
+                interactions += rollout.n_steps
+                t2 = time.perf_counter()
+
+                evaluation = None
+                if config.eval_every and updates % config.eval_every == 0:
+                    evaluation = evaluation_episode(evaluator, policy, device)
+                    evals.append(_eval_entry(evaluation, updates, interactions))
+                t3 = time.perf_counter()
+                scores = [e["paper_score"] for e in rollout.episodes]
+                entry = {"update": updates, "interactions": interactions, "wall_time": None,
+                         "train_score": float(np.mean(scores)) if scores else None, "train_episodes": len(scores),
+                         "eval_score": evaluation["paper_score"] if evaluation else None,
+                         "eval_route_completion": evaluation["route_completion"] if evaluation else None,
+                         "eval_driving_score": evaluation["driving_score"] if evaluation else None,
+                         "eval_status": evaluation["status"] if evaluation else None,
+                         "alpha": alpha, "reward_mean": float(rewards.mean()), **entry,
+                         "env_s": rollout.env_time, "inference_s": rollout.inference_time, "update_s": t2 - t1,
+                         "eval_s": t3 - t2}
+                if evaluation and evaluation["paper_score"] > best:
+                    best = evaluation["paper_score"]
+                    save_checkpoint(out / "best.pt", payload(best_only=True))
+                actor_states = actors.get_state()
+                if evaluation:
+                    plot_curve(log + [entry], out / "curve.png", f"{config.algorithm} on {config.task}")
+                    write_training_rrd(out / "train.rrd", config.task, evals)
+                t4 = time.perf_counter()
+                entry["other_s"] = (t4 - t0) - (rollout.env_time + rollout.inference_time) - (t2 - t1) - (t3 - t2)
+                entry["interactions_per_s"] = rollout.n_steps / (t4 - t0)
+                wall = t4 - t_start
+                entry["wall_time"] = wall
+                log.append(_finite(entry))
+                save_checkpoint(last, payload())
+                _append_log(out / "log.jsonl", log[-1])
+                bar.update(rollout.n_steps)
+                bar.set_postfix(eval=f"{best:.0f}" if best > -math.inf else "-",
+                                train=f"{entry['train_score']:.1f}" if scores else "-",
+                                ips=f"{entry['interactions_per_s']:.0f}")
+    except ActorFailure as exc:
+        raise ActorFailure(exc.actor_id, exc.what, exc.state,
+                           f"{exc.detail}\nthe run stopped; {last} (update {updates}) resumes it with the same "
+                           "command").with_traceback(exc.__traceback__) from None
+    finally:
+        bar.close()
+    if log:
+        plot_curve(log, out / "curve.png", f"{config.algorithm} on {config.task}")
+    return {"updates": updates, "interactions": interactions, "best_eval": best, "wall_time": wall,
+            "last": str(last), "best": str(out / "best.pt"), "log": str(out / "log.jsonl"),
+            "curve": str(out / "curve.png"), "rrd": str(out / "train.rrd")}
+
+
+def _eval_entry(evaluation: dict, updates: int, interactions: int) -> dict:
+    keep = ("paper_score", "paper_score_max", "route_completion", "driving_score", "status", "trajectory",
+            "infractions")
+    return {"update": updates, "interactions": interactions, "route": evaluation["route"].name,
+            **{k: evaluation[k] for k in keep}}
+
+
+def _finite(entry: dict) -> dict:
+    """Strict JSON: non-finite numbers become null."""
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in entry.items()}
+
+
+def _write_log(path: Path, log: list[dict]):
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(json.dumps(e, allow_nan=False) + "\n" for e in log))
+    os.replace(tmp, path)
+
+
+def _append_log(path: Path, entry: dict):
+    with open(path, "a") as f:
+        f.write(json.dumps(entry, allow_nan=False) + "\n")

@@ -1,0 +1,153 @@
+"""The rollout shared by the learners: T steps of N actors into (T, N) buffers, then GAE.
+
+Buffers are numpy arrays indexed [t, actor]. `dones[t, i]` says that actor i's episode ended
+at step t (terminated or truncated); the actor then restarted by itself, so `obs[t + 1, i]` is
+the first observation of its next episode. A truncated episode (route timeout, agent blocked, and
+the rollout's own end) is not terminal: the value of the state it was cut in is bootstrapped,
+`trunc_values[t, i] = V(s_final)`, added as gamma * V(s_final) to that step's reward.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import torch
+
+from mjdrive.agents.networks import to_tensors
+
+OBS_KEYS = ("cameras", "speed", "target", "command")
+
+
+@dataclasses.dataclass
+class Rollout:
+    obs: dict  # key -> (T, N, ...) arrays
+    actions: np.ndarray  # (T, N, 2) sampled actions
+    log_probs: np.ndarray  # (T, N) log pi(a|s) when sampled
+    values: np.ndarray  # (T, N) V(s) when sampled
+    env_rewards: np.ndarray  # (T, N) the task's reward (dense points crossed)
+    dones: np.ndarray  # (T, N) bool: the episode ended at this step
+    trunc_values: np.ndarray  # (T, N) V(final observation) where the episode was truncated, else 0
+    last_values: np.ndarray  # (N,) V of the observation after the last step
+    episodes: list  # summaries of the episodes that ended in this rollout
+    env_time: float = 0.0  # seconds spent waiting on the actors
+    inference_time: float = 0.0  # seconds in the policy's forward passes
+
+    @property
+    def n_steps(self) -> int:
+        return self.actions.shape[0] * self.actions.shape[1]
+
+    def flat_obs(self, idx) -> dict:
+        """Observations at flat indices t * N + i."""
+        return {k: v.reshape((-1,) + v.shape[2:])[idx] for k, v in self.obs.items()}
+
+
+def stack_obs(observations: list[dict]) -> dict:
+    return {k: np.stack([o[k] for o in observations]) for k in OBS_KEYS if k in observations[0]}
+
+
+@torch.no_grad()
+def _policy_step(policy, obs: dict, device, generator):
+    o = to_tensors(obs, device)
+    mean, value = policy(o)
+    action = mean + policy.log_std.exp() * torch.randn(mean.shape, generator=generator).to(device)
+    log_prob = policy.gaussian_log_prob(mean, action)
+    return action.cpu().numpy(), log_prob.cpu().numpy(), value.cpu().numpy()
+
+
+@torch.no_grad()
+def values_of(policy, obs: dict, device) -> np.ndarray:
+    return policy(to_tensors(obs, device))[1].cpu().numpy()
+
+
+def collect(actors, policy, obs: list[dict], n_steps: int, generator: torch.Generator, device="cpu"):
+    """Step every actor `n_steps` times with actions sampled from `policy` (batched over the
+    actors in one forward pass). Returns (rollout, observations to continue from)."""
+    n = len(actors)
+    first = stack_obs(obs)
+    buf = {k: np.empty((n_steps, n) + v.shape[1:], dtype=v.dtype) for k, v in first.items()}
+    actions = np.empty((n_steps, n, 2), dtype=np.float32)
+    log_probs, values, rewards, trunc_values = (np.zeros((n_steps, n), dtype=np.float32) for _ in range(4))
+    dones = np.zeros((n_steps, n), dtype=bool)
+    episodes, env_time, inference_time = [], 0.0, 0.0
+    current = first
+    policy.eval()
+    for t in range(n_steps):
+        for k, v in current.items():
+            buf[k][t] = v
+        t0 = time.perf_counter()
+        a, lp, v = _policy_step(policy, current, device, generator)
+        t1 = time.perf_counter()
+        results = actors.step(a)
+        t2 = time.perf_counter()
+        env_time += t2 - t1
+        actions[t], log_probs[t], values[t] = a, lp, v
+        truncated = []
+        for i, r in enumerate(results):
+            rewards[t, i] = r.reward
+            dones[t, i] = r.terminated or r.truncated
+            if r.truncated:
+                truncated.append(i)
+            if r.episode is not None:
+                episodes.append({**r.episode, "actor": i, "step": t})
+        if truncated:
+            trunc_values[t, truncated] = values_of(policy, stack_obs([results[i].final_observation
+                                                                       for i in truncated]), device)
+        obs = [r.observation for r in results]
+        current = stack_obs(obs)
+        inference_time += (t1 - t0) + (time.perf_counter() - t2)
+    t0 = time.perf_counter()
+    last_values = values_of(policy, current, device)
+    inference_time += time.perf_counter() - t0
+    return Rollout(buf, actions, log_probs, values, rewards, dones, trunc_values, last_values, episodes,
+                   env_time, inference_time), obs
+
+
+def gae(rewards, values, dones, trunc_values, last_values, gamma: float, lam: float):
+    """Generalised advantage estimation over (T, N) arrays. Returns (advantages, returns).
+
+    At an episode's end (dones[t]) nothing flows back from step t + 1 (another episode); a
+    truncated end still gets gamma * V(s_final) through `trunc_values`."""
+    T = rewards.shape[0]
+    adv = np.zeros_like(rewards, dtype=np.float32)
+    last = np.zeros(rewards.shape[1], dtype=np.float32)
+    for t in reversed(range(T)):
+        not_done = 1.0 - dones[t].astype(np.float32)
+        next_values = last_values if t == T - 1 else values[t + 1]
+        delta = rewards[t] + gamma * (not_done * next_values + trunc_values[t]) - values[t]
+        last = delta + gamma * lam * not_done * last
+        adv[t] = last
+    return adv, adv + values
+
+
+class ReturnNormaliser:
+    """Divides rewards by a running std of the discounted return (as in SB3's VecNormalize and
+    the BC-regularised GAIL code), per actor; its state goes into checkpoints."""
+
+    def __init__(self, n_actors: int, gamma: float, eps: float = 1e-8):
+        self.gamma, self.eps = gamma, eps
+        self.returns = np.zeros(n_actors, dtype=np.float64)
+        self.count, self.mean, self.var = 1e-4, 0.0, 1.0
+
+    def _update(self, x: np.ndarray):
+        batch_mean, batch_var, n = float(x.mean()), float(x.var()), len(x)
+        delta, total = batch_mean - self.mean, self.count + n
+        self.mean += delta * n / total
+        m2 = self.var * self.count + batch_var * n + delta**2 * self.count * n / total
+        self.var, self.count = m2 / total, total
+
+    def __call__(self, rewards: np.ndarray, dones: np.ndarray) -> np.ndarray:
+        """Normalise (T, N) rewards in time order, updating the statistics."""
+        for t in range(rewards.shape[0]):
+            self.returns = self.returns * self.gamma + rewards[t]
+            self._update(self.returns)
+            self.returns[dones[t]] = 0.0
+        return (rewards / np.sqrt(self.var + self.eps)).astype(np.float32)
+
+    def state_dict(self) -> dict:
+        return {"returns": self.returns.copy(), "count": self.count, "mean": self.mean, "var": self.var}
+
+    def load_state_dict(self, state: dict):
+        self.returns = np.array(state["returns"], dtype=np.float64)
+        self.count, self.mean, self.var = state["count"], state["mean"], state["var"]

@@ -1,0 +1,152 @@
+"""The learners' parts against closed forms and hand-computed values."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
+from mjdrive.agents.gail import Critic, gradient_penalty
+from mjdrive.agents.ppo import PPOConfig, ppo_loss
+from mjdrive.agents.rollout import ReturnNormaliser, gae
+
+
+def _linear_critic(w_img, w_meas, w_act):
+    def score(images, measurements, actions):
+        return (images.flatten(1) @ w_img.flatten()) + measurements @ w_meas + actions @ w_act
+    return score
+
+
+def _inputs(b, gen):
+    return (torch.rand(b, 9, 6, 8, generator=gen), torch.rand(b, 9, generator=gen), torch.rand(b, 2, generator=gen))
+
+
+def test_gradient_penalty_of_a_linear_critic_is_its_closed_form():
+    gen = torch.Generator().manual_seed(0)
+    w_img, w_meas, w_act = torch.randn(9, 6, 8, generator=gen) * 0.05, torch.randn(9, generator=gen), torch.randn(2, generator=gen)
+    expert, policy = _inputs(16, gen), _inputs(16, gen)
+    gp = gradient_penalty(_linear_critic(w_img, w_meas, w_act), expert, policy)
+    # the gradient of a linear critic is its weights, wherever the interpolate lies
+    norm = math.sqrt(w_img.pow(2).sum() + w_meas.pow(2).sum() + w_act.pow(2).sum())
+    assert gp.item() == pytest.approx((norm - 1) ** 2, rel=1e-5)
+
+
+def test_gradient_penalty_depends_on_every_input_part():
+    gen = torch.Generator().manual_seed(1)
+    expert, policy = _inputs(8, gen), _inputs(8, gen)
+    w_meas, w_act = torch.full((9,), 0.5), torch.tensor([0.3, -0.2])
+    gp = gradient_penalty(_linear_critic(torch.zeros(9, 6, 8), w_meas, w_act), expert, policy)
+    norm = math.sqrt(w_meas.pow(2).sum() + w_act.pow(2).sum())
+    assert gp.item() == pytest.approx((norm - 1) ** 2, rel=1e-5)  # images carry no gradient: still the rest
+    only_action = gradient_penalty(_linear_critic(torch.zeros(9, 6, 8), torch.zeros(9), torch.tensor([3.0, 4.0])),
+                                   expert, policy)
+    assert only_action.item() == pytest.approx(16.0, rel=1e-5)  # ||(3, 4)|| = 5
+
+
+def test_gae_by_hand_with_a_terminal_and_a_truncated_end():
+    gamma, lam = 0.9, 0.8
+    # one actor, 4 steps: the episode is terminated at t=1, truncated at t=3 (its V(final) = 2)
+    rewards = np.array([[1.0], [2.0], [0.5], [1.0]], dtype=np.float32)
+    values = np.array([[0.5], [1.0], [0.2], [0.4]], dtype=np.float32)
+    dones = np.array([[False], [True], [False], [True]])
+    trunc = np.array([[0.0], [0.0], [0.0], [2.0]], dtype=np.float32)
+    last = np.array([7.0], dtype=np.float32)  # must not leak into the truncated step
+    adv, ret = gae(rewards, values, dones, trunc, last, gamma, lam)
+    d3 = 1.0 + gamma * 2.0 - 0.4
+    d2 = 0.5 + gamma * 0.4 - 0.2
+    d1 = 2.0 - 1.0
+    d0 = 1.0 + gamma * 1.0 - 0.5
+    expected = [d0 + gamma * lam * d1, d1, d2 + gamma * lam * d3, d3]
+    np.testing.assert_allclose(adv[:, 0], expected, rtol=1e-6)
+    np.testing.assert_allclose(ret, adv + values)
+    # without an end the rollout's last value is bootstrapped
+    adv2, _ = gae(rewards[2:], values[2:], np.zeros((2, 1), bool), np.zeros((2, 1), np.float32), last, gamma, lam)
+    e3 = 1.0 + gamma * 7.0 - 0.4
+    np.testing.assert_allclose(adv2[:, 0], [d2 + gamma * lam * e3, e3], rtol=1e-6)
+
+
+def test_clipped_surrogate_by_hand():
+    adv = torch.tensor([1.0, -1.0])  # normalised within the minibatch: (1, -1) / std = +-0.7071
+    old = torch.zeros(2)
+    new = torch.log(torch.tensor([1.5, 1.5]))  # ratio 1.5, clipped to 1.1
+    surrogate, value_loss = ppo_loss(new, old, adv, torch.tensor([1.0, 2.0]), torch.tensor([0.0, 0.0]), 0.1, 0.5)
+    a = 1 / math.sqrt(2)
+    # positive advantage: min(1.5a, 1.1a) -> 1.1a; negative: min(-1.5a, -1.1a) -> -1.5a; loss = -mean
+    assert surrogate.item() == pytest.approx(-(1.1 * a - 1.5 * a) / 2, rel=1e-6)
+    assert value_loss.item() == pytest.approx(0.5 * 0.5 * (1 + 4) / 2)
+
+
+def test_return_normaliser_divides_by_the_running_std_of_returns():
+    norm = ReturnNormaliser(1, gamma=0.5)
+    rewards = np.random.default_rng(0).uniform(0, 2, (300, 1)).astype(np.float32)
+    dones = np.zeros((300, 1), bool)
+    dones[150] = True  # the return restarts after an episode's end
+    out = norm(rewards, dones)
+    returns, g = [], 0.0
+    for t in range(300):
+        g = g * 0.5 + rewards[t, 0]
+        returns.append(g)
+        g = 0.0 if dones[t, 0] else g
+    assert out[-1, 0] == pytest.approx(rewards[-1, 0] / np.std(returns), rel=1e-3)
+    state = norm.state_dict()
+    again = ReturnNormaliser(1, gamma=0.5)
+    again.load_state_dict(state)
+    np.testing.assert_array_equal(again(rewards[:5], np.zeros((5, 1), bool)), norm(rewards[:5], np.zeros((5, 1), bool)))
+
+
+def test_alpha_follows_its_schedule():
+    c = BCGAILConfig(dataset="x")
+    assert alpha_at(c, 0) == 1.0
+    assert alpha_at(c, 10) == pytest.approx(0.5)
+    assert alpha_at(c, 20) == pytest.approx(0.25)
+    h = BCGAILConfig(dataset="x", alpha=0.8, alpha_half_life=4)
+    assert alpha_at(h, 4) == pytest.approx(0.4) and alpha_at(h, 8) == pytest.approx(0.2)
+    d = BCGAILConfig(dataset="x", alpha_decay=0.9)
+    assert alpha_at(d, 3) == pytest.approx(0.729)
+
+
+def test_table_one_defaults_and_per_route_values():
+    s = PPOConfig(task="short_route").resolved()
+    assert (s.lr, s.epochs, s.minibatch_size, s.gamma, s.gae_lambda, s.clip, s.value_coef, s.entropy_coef,
+            s.timesteps_per_update, s.log_std) == (1e-4, 4, 300, 0.99, 0.95, 0.1, 0.5, 0.0, 2400, (-2.0, -3.2))
+    long = PPOConfig(task="long_route").resolved()
+    assert (long.minibatch_size, long.timesteps_per_update) == (900, 7200)
+    with pytest.raises(ValueError, match="multiple of actors"):
+        PPOConfig(actors=7).resolved()
+    with pytest.raises(ValueError, match="needs --dataset"):
+        BCGAILConfig().resolved()
+
+
+def test_critic_separates_expert_from_random_actions(tmp_path):
+    """A few critic steps on real demonstrations (state only) against random actions on the same
+    states: D scores the expert's actions higher."""
+    from mjdrive.dataset import DemoDataset, record
+
+    record("short_route", 1, tmp_path / "d.h5", cameras=False, progress=False)
+    ds = DemoDataset(tmp_path / "d.h5")
+    obs, actions = ds.get(np.arange(ds.n_samples))
+    torch.manual_seed(0)
+    critic = Critic(None, None, 64, 1e-3, (0.9, 0.99), 10.0, "softplus")
+    rng = np.random.default_rng(0)
+    random_actions = np.c_[rng.uniform(-1, 1, len(actions)), rng.uniform(0, 1, len(actions))].astype(np.float32)
+
+    def gap():
+        with torch.no_grad():
+            return (critic.net(_t(obs), torch.from_numpy(actions)).mean()
+                    - critic.net(_t(obs), torch.from_numpy(random_actions)).mean()).item()
+
+    before = gap()
+    for _ in range(100):
+        critic.update(obs, random_actions, obs, actions)
+    # the gradient penalty keeps D about 1-Lipschitz in the inputs, so the gap is bounded by the
+    # mean distance between the actions (~0.6 here)
+    assert gap() > before + 0.2 and gap() > 0.2
+    r_expert, r_random = critic.rewards(obs, actions).mean(), critic.rewards(obs, random_actions).mean()
+    assert r_expert > r_random  # the policy's reward prefers the expert's actions
+
+
+def _t(obs):
+    from mjdrive.agents.networks import to_tensors
+
+    return to_tensors(obs)
