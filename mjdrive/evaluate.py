@@ -43,7 +43,12 @@ METRICS = ("paper_score", "route_completion", "driving_score", "infraction_penal
 
 
 class AgentError(ValueError):
-    """An agent that cannot be loaded or does not follow the protocol."""
+    """An agent that cannot be loaded or does not follow the protocol; `call` names the agent
+    method whose result broke it, when there is one."""
+
+    def __init__(self, message: str, call: str | None = None):
+        super().__init__(message)
+        self.call = call
 
 
 class ExpertAgent:
@@ -180,7 +185,11 @@ def run_episode(env, agent, logger=None, episode_name: str = "", where: str = ""
     step = 0
     while not ts.last():
         at = f"{where}, step {step}" if where else f"step {step}"
-        action = _check_action(agent, _call(agent, "act", at, ts.observation), n, at)
+        try:
+            action = _check_action(agent, _call(agent, "act", at, ts.observation), n, at)
+        except AgentError as exc:
+            exc.call = exc.call or "act"
+            raise
         ts = env.step(action)
         step += 1
         if logger is not None:

@@ -117,7 +117,8 @@ def test_bad_agents_are_named_with_the_call(tmp_path, body, call, words):
     assert "'still'" in msg and f"{call}()" in msg and "episode 0" in msg
     for w in words:
         assert w in msg
-    assert strict_json(tmp_path / "o" / "results.json")["complete"] is False
+    data = strict_json(tmp_path / "o" / "results.json")
+    assert data["complete"] is False and data["error"]["call"] == call
 
 
 def test_agent_exit_in_setup_is_an_error_not_success(tmp_path):
