@@ -39,6 +39,7 @@ from tqdm import tqdm
 from mjdrive.actors import ActorFailure, Actors, ActorSpec
 from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
 from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint
+from mjdrive.agents.device import resolve_device
 from mjdrive.agents.gail import Critic, GAILConfig
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.agents.ppo import PPOConfig, ppo_loss
@@ -53,15 +54,6 @@ class TrainingDiverged(RuntimeError):
 
 
 # -- inputs ------------------------------------------------------------------------------------
-def resolve_device(name: str) -> str:
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"--device {name}: no CUDA device is available to this torch "
-                         f"({torch.__version__}); use --device cpu")
-    if not (name == "cpu" or name.startswith("cuda")):
-        raise ValueError(f"--device must be cpu or cuda[:N], got {name!r}")
-    return name
-
-
 def camera_dict(config: PPOConfig) -> dict | None:
     from mjdrive.sensors import CameraConfig
 
@@ -207,11 +199,11 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
     device = resolve_device(config.device)
     gail = isinstance(config, GAILConfig)
     bcgail = isinstance(config, BCGAILConfig)
-    out = Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
     camera = camera_dict(config)
     height, width = (camera["height"], camera["width"]) if camera else (None, None)
     expert = ExpertData(config.dataset, camera) if gail else None
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
     print(f"{config.algorithm} config: {json.dumps(_config_dict(config))}", flush=True)
 
     # networks, optimisers, normaliser, randomness

@@ -169,7 +169,7 @@ class Actors:
         try:
             msg = conn.recv()
         except (EOFError, OSError) as exc:
-            proc.join(timeout=2.0)  # a closed pipe mostly means a dead process: say how it died
+            proc.join(timeout=10.0)  # a closed pipe mostly means a dead process: say how it died
             if proc.exitcode is not None:
                 self._fail(i, f"died during {what} ({_exit_cause(proc.exitcode)})")
             self._fail(i, f"lost its connection during {what}", repr(exc))

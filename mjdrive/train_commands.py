@@ -14,6 +14,8 @@ import sys
 import typing
 from pathlib import Path
 
+from mjdrive.cli_types import finite_float, nonneg_int
+
 CHOICES = {"preset": ("fast", "paper", "state"), "eval_protocol": ("paper", "leaderboard"),
            "reward": ("softplus", "linear", "sigmoid")}
 HELP = {
@@ -45,17 +47,6 @@ def field_docs(cls) -> dict[str, str]:
     return docs
 
 
-def _finite(kind):
-    def parse(text):
-        value = kind(text)
-        if kind is float and not (value == value and abs(value) != float("inf")):
-            raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
-        return value
-
-    parse.__name__ = kind.__name__
-    return parse
-
-
 def add_config_arguments(parser, cls, required=("out",)) -> None:
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls)
@@ -73,9 +64,10 @@ def add_config_arguments(parser, cls, required=("out",)) -> None:
         if kind is bool:
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
         elif typing.get_origin(kind) is tuple:
-            parser.add_argument(flag, type=_finite(float), nargs=len(typing.get_args(kind)), metavar="X", **kw)
+            parser.add_argument(flag, type=finite_float, nargs=len(typing.get_args(kind)), metavar="X", **kw)
         else:
-            parser.add_argument(flag, type=_finite(kind), choices=CHOICES.get(f.name), **kw)
+            number = {int: nonneg_int, float: finite_float}.get(kind, kind)
+            parser.add_argument(flag, type=number, choices=CHOICES.get(f.name), **kw)
 
 
 def cmd_train_rl(args) -> int:
