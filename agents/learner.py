@@ -47,6 +47,7 @@ from mjdrive.agents.rollout import ReturnNormaliser, collect, gae, stack_obs
 
 # What may differ between a run and its resumption: the budget, and where the learner runs.
 RESUMABLE_CHANGES = ("interactions", "device")
+NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
 class TrainingDiverged(RuntimeError):
@@ -254,6 +255,8 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
                 "actors": actor_states, "dataset_fingerprint": expert.fingerprint if expert else None}
 
     train_specs, eval_spec = actor_specs(config)
+    title = (f"{NAMES[config.algorithm]} on {config.task} ({config.preset} preset, {config.actors} actors, "
+             f"seed {config.seed})")
     steps_per_actor = config.timesteps_per_update // config.actors
     bar = tqdm(total=config.interactions, initial=min(interactions, config.interactions), unit="step",
                desc=f"train {config.algorithm} {config.task}", disable=not progress, smoothing=0.3)
@@ -308,7 +311,7 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
                     save_checkpoint(out / "best.pt", payload(best_only=True))
                 actor_states = actors.get_state()
                 if evaluation:
-                    plot_curve(log + [entry], out / "curve.png", f"{config.algorithm} on {config.task}")
+                    plot_curve(log + [entry], out / "curve.png", title)
                     write_training_rrd(out / "train.rrd", config.task, evals)
                 t4 = time.perf_counter()
                 entry["other_s"] = (t4 - t0) - (rollout.env_time + rollout.inference_time) - (t2 - t1) - (t3 - t2)
@@ -319,7 +322,8 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
                 save_checkpoint(last, payload())
                 _append_log(out / "log.jsonl", log[-1])
                 bar.update(rollout.n_steps)
-                bar.set_postfix(eval=f"{best:.0f}" if best > -math.inf else "-",
+                last_eval = evals[-1]["paper_score"] if evals else None
+                bar.set_postfix(eval="-" if last_eval is None else f"{last_eval}/{evals[-1]['paper_score_max']}",
                                 train=f"{entry['train_score']:.1f}" if scores else "-",
                                 ips=f"{entry['interactions_per_s']:.0f}")
     except ActorFailure as exc:
@@ -329,7 +333,7 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
     finally:
         bar.close()
     if log:
-        plot_curve(log, out / "curve.png", f"{config.algorithm} on {config.task}")
+        plot_curve(log, out / "curve.png", title)
     return {"updates": updates, "interactions": interactions, "best_eval": best, "wall_time": wall,
             "last": str(last), "best": str(out / "best.pt"), "log": str(out / "log.jsonl"),
             "curve": str(out / "curve.png"), "rrd": str(out / "train.rrd")}

@@ -2,7 +2,8 @@
 
 For each actor count N (and the chosen preset and algorithm), on the same machine:
   env        bare lock-step env steps of N actor processes (fixed actions, no policy): aggregate steps/s
-  inference  one batched policy forward pass over N observations: ms
+  inference  one batched policy forward pass over N observations: ms (and one of a single
+             observation, what each actor would pay if it ran the policy itself)
   update     the learner's update on one stored rollout of T steps (critic steps, critic rewards,
              GAE, PPO epochs, BC term): s
   loop       `mjdrive train` itself for a few updates (evaluation off): interactions/s
@@ -59,6 +60,11 @@ def measure(cls, n: int, args) -> dict:
             for _ in range(20):
                 policy(batch)
             inference = (time.perf_counter() - t0) / 20
+            single = to_tensors(obs[0])
+            t0 = time.perf_counter()
+            for _ in range(20):
+                policy(single)
+            inference_one = (time.perf_counter() - t0) / 20  # what one actor would pay per step
         rollout, _ = collect(actors, policy, obs, steps, torch.Generator().manual_seed(0))
     optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr, eps=config.adam_eps)
     rng = np.random.default_rng(0)
@@ -87,7 +93,8 @@ def measure(cls, n: int, args) -> dict:
     parts_s = steps * (env_step + inference) + update
     split = {k: float(np.mean([e[k] for e in log])) for k in ("env_s", "inference_s", "update_s", "other_s")}
     return {"actors": n, "preset": args.preset, "algorithm": args.algorithm, "T": config.timesteps_per_update,
-            "env_steps_per_s": n / env_step, "inference_ms": 1e3 * inference, "update_s": update,
+            "env_steps_per_s": n / env_step, "inference_ms": 1e3 * inference,
+            "inference_one_ms": 1e3 * inference_one, "update_s": update,
             "loop_interactions_per_s": config.timesteps_per_update / loop_s,
             "loop_split_s": split, "ratio_loop_to_parts": loop_s / parts_s}
 
@@ -107,7 +114,8 @@ def main():
         r = measure(CONFIGS[args.algorithm], n, args)
         rows.append(r)
         s = r["loop_split_s"]
-        print(f"{n:3d} actors | env {r['env_steps_per_s']:7.1f} steps/s | inference {r['inference_ms']:6.2f} ms | "
+        print(f"{n:3d} actors | env {r['env_steps_per_s']:7.1f} steps/s | inference {r['inference_ms']:6.2f} ms "
+              f"(batch of 1: {r['inference_one_ms']:.2f} ms) | "
               f"update {r['update_s']:6.1f} s | loop {r['loop_interactions_per_s']:6.1f} interactions/s "
               f"(env {s['env_s']:.1f} s, inference {s['inference_s']:.1f} s, update {s['update_s']:.1f} s, "
               f"other {s['other_s']:.2f} s) | loop/parts {r['ratio_loop_to_parts']:.3f}", flush=True)

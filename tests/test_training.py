@@ -58,6 +58,13 @@ def test_a_train_run_leaves_its_files_and_its_checkpoint_drives_evaluate(tmp_pat
                 "policy_loss", "value_loss", "env_s", "inference_s", "update_s", "interactions_per_s"):
         assert key in log[-1], key
     assert log[-1]["eval_score"] is not None and np.isfinite(log[-1]["critic_loss"])
+    # the recording holds one trajectory per evaluation over the town and the planned route
+    from test_evaluate import RERUN, rrd_rows
+
+    assert subprocess.run([RERUN, "rrd", "verify", str(out / "train.rrd")], capture_output=True).returncode == 0
+    rows = rrd_rows(out / "train.rrd")
+    assert rows["/world/eval_00001/trajectory"] == rows["/world/eval_00002/trajectory"] == 1
+    assert rows["/world/plan/route/dense"] == 1 and rows["/world/town/buildings"] == 1
     ev = _run(["evaluate", "--agent", str(out / "best.pt"), "--episodes", "1", "--out", str(tmp_path / "ev")])
     assert ev.returncode == 0, ev.stderr
     results = json.loads((tmp_path / "ev" / "results.json").read_text())

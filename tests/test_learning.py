@@ -1,0 +1,64 @@
+"""The learners learn: real training runs on the short route, with budgets measured on this 2-core CPU.
+
+Slow (minutes each); they run in CI. Budgets and the scores reached are in the README.
+"""
+
+import json
+
+import pytest
+
+from mjdrive.agents.bcgail import BCGAILConfig
+from mjdrive.agents.gail import GAILConfig
+from mjdrive.agents.learner import train
+from mjdrive.agents.ppo import PPOConfig
+
+
+def _log(out):
+    return [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def fast_demos(tmp_path_factory):
+    """Ten expert demonstrations at the fast preset's 96x54, as `mjdrive demo` records them."""
+    from mjdrive.dataset import record
+
+    path = tmp_path_factory.mktemp("demos") / "short_fast.h5"
+    record("short_route", 10, path, camera_size=(96, 54), steer_noise=0.2, progress=False)
+    return path
+
+
+@pytest.mark.slow
+def test_ppo_alone_learns_the_short_route_from_its_dense_reward(tmp_path):
+    """State only, on the task's reward (points crossed), with a wider fixed steering std and more
+    gradient steps per sample than Table I (SB3-like: lr 3e-4, 10 epochs, minibatch 64). Measured
+    here: the deterministic evaluation climbs from 3 to ~30 / 80 by 40k interactions and holds
+    there to 60k; it does not reach 80 / 80 within 50k (see the README)."""
+    config = PPOConfig(out=str(tmp_path), preset="state", actors=4, interactions=PPO_BUDGET, hidden=64, lr=3e-4,
+                       epochs=10, timesteps_per_update=2048, minibatch_size=64, log_std=(-1.0, -2.0))
+    train(config, progress=False)
+    scores = [e["eval_score"] for e in _log(tmp_path)]
+    assert scores[0] <= 5 and max(scores) >= PPO_TARGET, scores
+
+
+@pytest.mark.slow
+def test_bcgail_from_scratch_drives_the_short_route(tmp_path, fast_demos):
+    """BC-GAIL at the fast preset with the paper's settings (Table I, alpha from 1 halving every
+    10 updates) reaches >= 75 / 80 in its deterministic evaluation within the budget."""
+    config = BCGAILConfig(out=str(tmp_path), dataset=str(fast_demos), actors=10, interactions=BCGAIL_BUDGET)
+    train(config, progress=False)
+    log = _log(tmp_path)
+    assert max(e["eval_score"] for e in log) >= 75, [e["eval_score"] for e in log]
+    assert log[-1]["alpha"] < log[0]["alpha"]
+
+
+@pytest.mark.slow
+def test_gail_from_scratch_improves_on_its_first_evaluation(tmp_path, fast_demos):
+    config = GAILConfig(out=str(tmp_path), dataset=str(fast_demos), actors=10, interactions=GAIL_BUDGET)
+    train(config, progress=False)
+    scores = [e["eval_score"] for e in _log(tmp_path)]
+    assert max(scores[1:]) > scores[0], scores
+
+
+PPO_BUDGET, PPO_TARGET = 50_000, 20
+BCGAIL_BUDGET = 24_000
+GAIL_BUDGET = 12_000
