@@ -40,7 +40,8 @@ from mjdrive.actors import ActorFailure, Actors, ActorSpec
 from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
 from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint
 from mjdrive.agents.device import resolve_device
-from mjdrive.agents.gail import Critic, GAILConfig
+from mjdrive.agents.critic import Critic
+from mjdrive.agents.gail import GAILConfig
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.agents.ppo import PPOConfig, ppo_loss
 from mjdrive.agents.rollout import ReturnNormaliser, collect, gae, stack_obs

@@ -3,19 +3,19 @@
 `PPOConfig` alone trains PPO on the task's dense reward (points crossed): a baseline and a
 check of PPO itself. GAIL (`agents/gail.py`) replaces that reward by the critic's, and
 BC-GAIL adds a behaviour-cloning term to the policy loss; all three run the one loop in
-`agents/learner.py`.
+`agents/learner.py`. The configs are torch-free (the command line reads them); the losses take
+torch tensors.
 """
 
 from __future__ import annotations
 
 import dataclasses
-
-import numpy as np
-import torch
+import math
 
 # The paper's Table I differs between its two routes; random routes are long, like the long one.
 PER_TASK = {"short_route": dict(timesteps_per_update=2400, minibatch_size=300)}
 LONG = dict(timesteps_per_update=7200, minibatch_size=900)
+EVAL_PROTOCOLS = ("paper", "leaderboard")
 PRESETS = {
     "fast": (96, 54),  # the smallest 16:9 input with room for 4 stride-2 convolutions; minutes on a CPU
     "paper": (256, 144),  # the paper's cameras
@@ -101,13 +101,13 @@ class PPOConfig:
         for name in ("lr", "adam_eps", "gamma", "gae_lambda", "clip", "value_coef", "entropy_coef",
                      "max_grad_norm", "actor_timeout"):
             v = getattr(self, name)
-            if not np.isfinite(v) or v < 0:
+            if not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v}")
         if not (0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1):
             raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
         if self.eval_every < 0:
             raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
-        if self.eval_protocol not in ("paper", "leaderboard"):
+        if self.eval_protocol not in EVAL_PROTOCOLS:
             raise ValueError(f"eval_protocol must be paper or leaderboard, got {self.eval_protocol!r}")
 
     @property
@@ -119,7 +119,7 @@ def ppo_loss(log_prob, old_log_prob, advantages, values, returns, clip: float, v
     """(policy loss, value loss) of one minibatch: the clipped surrogate on advantages normalised
     within the minibatch, and 0.5 * squared error of the value."""
     adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8) if len(advantages) > 1 else advantages
-    ratio = torch.exp(log_prob - old_log_prob)
-    surrogate = torch.max(-adv * ratio, -adv * torch.clamp(ratio, 1 - clip, 1 + clip)).mean()
+    ratio = (log_prob - old_log_prob).exp()
+    surrogate = (-adv * ratio).maximum(-adv * ratio.clamp(1 - clip, 1 + clip)).mean()
     value_loss = 0.5 * ((values - returns) ** 2).mean()
     return surrogate, value_coef * value_loss

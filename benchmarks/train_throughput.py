@@ -1,7 +1,8 @@
 """Training throughput: the whole loop against the sum of its parts, measured in one run.
 
 For each actor count N (and the chosen preset and algorithm), on the same machine:
-  env        bare lock-step env steps of N actor processes (fixed actions, no policy): aggregate steps/s
+  env        bare lock-step env steps of N actor processes replaying a rollout's actions (no policy
+             in the loop): aggregate steps/s
   inference  one batched policy forward pass over N observations: ms (and one of a single
              observation, what each actor would pay if it ran the policy itself)
   update     the learner's update on one stored rollout of T steps (critic steps, critic rewards,
@@ -26,7 +27,8 @@ import torch
 
 from mjdrive.actors import Actors
 from mjdrive.agents.bcgail import BCGAILConfig
-from mjdrive.agents.gail import Critic, GAILConfig
+from mjdrive.agents.critic import Critic
+from mjdrive.agents.gail import GAILConfig
 from mjdrive.agents.learner import ExpertData, actor_specs, camera_dict, critic_update, ppo_update, train
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.agents.ppo import PPOConfig
@@ -46,12 +48,13 @@ def measure(cls, n: int, args) -> dict:
     steps = config.timesteps_per_update // n
     with Actors(specs) as actors:
         obs = actors.reset()
-        fixed = np.tile([[0.0, 0.5]], (n, 1))
-        for _ in range(5):
-            actors.step(fixed)  # warm caches
+        rollout, _ = collect(actors, policy, obs, steps, torch.Generator().manual_seed(0))
+        # the bare env replays the policy's own actions, so episodes end (and reset) as often
+        # as in training
+        actors.reset()
         t0 = time.perf_counter()
-        for _ in range(steps):
-            actors.step(fixed)
+        for t in range(steps):
+            actors.step(rollout.actions[t])
         env_step = (time.perf_counter() - t0) / steps
         batch = to_tensors(stack_obs(obs))
         with torch.no_grad():
@@ -65,7 +68,6 @@ def measure(cls, n: int, args) -> dict:
             for _ in range(20):
                 policy(single)
             inference_one = (time.perf_counter() - t0) / 20  # what one actor would pay per step
-        rollout, _ = collect(actors, policy, obs, steps, torch.Generator().manual_seed(0))
     optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr, eps=config.adam_eps)
     rng = np.random.default_rng(0)
     t0 = time.perf_counter()

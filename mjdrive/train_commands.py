@@ -1,7 +1,8 @@
 """`mjdrive train ppo|gail|bcgail`: the reinforcement and adversarial imitation learners.
 
 The options are generated from the learners' config dataclasses: one flag per field, its help
-line from the field's docstring, its default from the dataclass (the paper's Table I).
+line from the field's docstring, its default from the dataclass (the paper's Table I). The
+configs are torch-free, so `mjdrive --help` does not import torch.
 """
 
 from __future__ import annotations
@@ -16,8 +17,6 @@ from pathlib import Path
 
 from mjdrive.cli_types import finite_float, nonneg_int
 
-CHOICES = {"preset": ("fast", "paper", "state"), "eval_protocol": ("paper", "leaderboard"),
-           "reward": ("softplus", "linear", "sigmoid")}
 HELP = {
     "ppo": "PPO on the task's dense reward (points crossed): a baseline and a check of PPO",
     "gail": "GAIL: PPO on the reward of a Wasserstein critic trained against the demonstrations",
@@ -47,7 +46,15 @@ def field_docs(cls) -> dict[str, str]:
     return docs
 
 
+def _choices() -> dict:
+    from mjdrive.agents.gail import REWARD_KINDS
+    from mjdrive.agents.ppo import EVAL_PROTOCOLS, PRESETS
+
+    return {"preset": tuple(PRESETS), "eval_protocol": EVAL_PROTOCOLS, "reward": REWARD_KINDS}
+
+
 def add_config_arguments(parser, cls, required=("out",)) -> None:
+    choices = _choices()
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
@@ -67,7 +74,7 @@ def add_config_arguments(parser, cls, required=("out",)) -> None:
             parser.add_argument(flag, type=finite_float, nargs=len(typing.get_args(kind)), metavar="X", **kw)
         else:
             number = {int: nonneg_int, float: finite_float}.get(kind, kind)
-            parser.add_argument(flag, type=number, choices=CHOICES.get(f.name), **kw)
+            parser.add_argument(flag, type=number, choices=choices.get(f.name), **kw)
 
 
 def cmd_train_rl(args) -> int:
