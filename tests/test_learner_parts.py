@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
-from mjdrive.agents.gail import Critic, gradient_penalty
+from mjdrive.agents.critic import Critic, gradient_penalty
 from mjdrive.agents.ppo import PPOConfig, ppo_loss
 from mjdrive.agents.rollout import ReturnNormaliser, gae
 
