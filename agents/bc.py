@@ -16,7 +16,7 @@ import torch
 from tqdm import tqdm
 
 from mjdrive import atomic
-from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint
+from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint, settings_difference, write_log
 from mjdrive.agents.device import resolve_device
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.dataset import DemoDataset
@@ -93,12 +93,6 @@ def _camera_dict(ds: DemoDataset) -> dict:
     return ds.camera_config
 
 
-def _write_log(path: Path, log: list[dict]) -> None:
-    # the whole log from the checkpoint's copy, atomically: log.jsonl and last.pt agree
-    # even after a kill between the two writes (a resume rewrites it from last.pt)
-    atomic.write_text(path, "".join(atomic.dumps_strict(e) + "\n" for e in log))
-
-
 def _check_resume(ck: dict, config: BCConfig, ds: DemoDataset, last: Path) -> None:
     had = ck["config"]
     fp = ck.get("dataset_fingerprint")
@@ -110,15 +104,10 @@ def _check_resume(ck: dict, config: BCConfig, ds: DemoDataset, last: Path) -> No
         raise ValueError(f"{last} was trained on another dataset (fingerprint {fp}) than {config.dataset} "
                          f"({ds.fingerprint}): the file at that path has other content now; use another "
                          f"--out, or delete {last.parent} to start over")
-    diff = [f"{k}: {had.get(k)!r} in the checkpoint, {getattr(config, k)!r} now" for k in RESUME_SAME
-            if _norm(had.get(k)) != _norm(getattr(config, k))]
+    diff = settings_difference(had, dataclasses.asdict(config), RESUME_SAME)
     if diff:
         raise ValueError(f"cannot resume {last} with other settings ({'; '.join(diff)}); rerun with the "
                          f"checkpoint's values, or use another --out to train with the new ones")
-
-
-def _norm(v):
-    return list(v) if isinstance(v, (tuple, list)) else v
 
 
 def train_bc(config: BCConfig, progress: bool = True) -> dict:
@@ -147,7 +136,7 @@ def train_bc(config: BCConfig, progress: bool = True) -> dict:
         optimizer.load_state_dict(ck["optimizer"])
         start_epoch, best_val, log = ck["epoch"] + 1, ck["best_val"], ck["log"]
         print(f"resuming from {last} at epoch {start_epoch}")
-    _write_log(out / "log.jsonl", log)
+    write_log(out / "log.jsonl", log)
 
     def payload(epoch):
         return {"kind": "bc", "config": dataclasses.asdict(config), "camera": cam, "epoch": epoch,
@@ -199,7 +188,7 @@ def train_bc(config: BCConfig, progress: bool = True) -> dict:
         ck = payload(epoch)
         ck["optimizer"] = optimizer.state_dict()
         save_checkpoint(last, ck)
-        _write_log(out / "log.jsonl", log)
+        write_log(out / "log.jsonl", log)
         bar.set_postfix(train=f"{entry['train_loss']:.3f}", val=f"{val_loss:.3f}", sps=f"{entry['samples_per_s']:.0f}")
     bar.close()
     plot_losses(log, out / "loss.png")

@@ -29,6 +29,22 @@ def save_checkpoint(path, payload: dict) -> Path:
     return path
 
 
+def settings_difference(saved: dict, now: dict, keys) -> list[str]:
+    """'key: old in the checkpoint, new now' for each of `keys` whose value changed (tuples and
+    lists compare equal, as they come back from a checkpoint)."""
+    norm = (lambda v: list(v) if isinstance(v, (tuple, list)) else v)  # noqa: E731
+    return [f"{k}: {saved.get(k)!r} in the checkpoint, {now.get(k)!r} now" for k in keys
+            if norm(saved.get(k)) != norm(now.get(k))]
+
+
+def write_log(path, log: list[dict]) -> None:
+    """The whole JSONL log from the checkpoint's copy, atomically, so log.jsonl and last.pt agree
+    even after a kill between the two writes (a resume rewrites it from last.pt)."""
+    from mjdrive import atomic
+
+    atomic.write_text(path, "".join(atomic.dumps_strict(e) + "\n" for e in log))
+
+
 def load_checkpoint(path, device="cpu") -> dict:
     path = Path(path)
     if not path.exists():

@@ -28,7 +28,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import time
 from pathlib import Path
 
@@ -36,9 +35,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from mjdrive import atomic
 from mjdrive.actors import ActorFailure, Actors, ActorSpec
 from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
-from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint
+from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint, settings_difference, write_log
 from mjdrive.agents.device import resolve_device
 from mjdrive.agents.critic import Critic
 from mjdrive.agents.gail import GAILConfig
@@ -180,11 +180,10 @@ def _config_dict(config) -> dict:
 
 
 def _check_resume(ck: dict, config, fingerprint) -> None:
-    old, new = dict(ck["config"]), _config_dict(config)
-    diff = {k: (old.get(k), v) for k, v in new.items()
-            if k not in RESUMABLE_CHANGES and json.dumps(old.get(k)) != json.dumps(v)}
+    now = _config_dict(config)
+    diff = settings_difference(ck["config"], now, [k for k in now if k not in RESUMABLE_CHANGES])
     if diff:
-        named = "; ".join(f"{k}: {a!r} in the checkpoint, {b!r} now" for k, (a, b) in diff.items())
+        named = "; ".join(diff)
         raise ValueError(f"{config.out}/last.pt was trained with other settings ({named}); resume with the "
                          f"same settings, or train into another --out")
     if ck.get("dataset_fingerprint") != fingerprint:
@@ -240,7 +239,7 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
                              "matching --preset")
         policy.load_state_dict(init["policy"])
         print(f"initialised the policy from {config.init}", flush=True)
-    _write_log(out / "log.jsonl", log)  # the log agrees with the checkpoint, whatever happened after it
+    write_log(out / "log.jsonl", log)  # the log agrees with the checkpoint, whatever happened after it
 
     def payload(best_only=False) -> dict:
         data = {"kind": config.algorithm, "config": _config_dict(config), "camera": camera, "task": config.task,
@@ -352,12 +351,6 @@ def _finite(entry: dict) -> dict:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in entry.items()}
 
 
-def _write_log(path: Path, log: list[dict]):
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(json.dumps(e, allow_nan=False) + "\n" for e in log))
-    os.replace(tmp, path)
-
-
 def _append_log(path: Path, entry: dict):
     with open(path, "a") as f:
-        f.write(json.dumps(entry, allow_nan=False) + "\n")
+        f.write(atomic.dumps_strict(entry) + "\n")

@@ -47,17 +47,21 @@ def write_json(path, obj, indent: int | None = 1) -> Path:
     return write_text(path, dumps_strict(obj, indent=indent) + "\n")
 
 
+def _check_writable_ancestor(path: Path, start: Path, option: str) -> None:
+    """The nearest existing folder at or above `start` must be a folder we can write in."""
+    existing = next((p for p in (start, *start.parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise ValueError(f"{option} {path}: {existing} is a file, not a folder; choose another path")
+    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
+        raise ValueError(f"{option} {path}: cannot write in {existing} (permission denied); choose another path")
+
+
 def check_output_file(path, option: str = "--out") -> Path:
     """Refuse, before any work, an output file path that cannot be written at the end."""
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"{option} {path} is an existing folder; give a file path such as {path / 'data.h5'}")
-    parent = path.parent
-    existing = next((p for p in (parent, *parent.parents) if p.exists()), None)
-    if existing is not None and not existing.is_dir():
-        raise ValueError(f"{option} {path}: {existing} is a file, not a folder; choose another path")
-    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
-        raise ValueError(f"{option} {path}: cannot write in {existing} (permission denied); choose another path")
+    _check_writable_ancestor(path, path.parent, option)
     return path
 
 
@@ -66,9 +70,5 @@ def check_output_dir(path, option: str = "--out") -> Path:
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ValueError(f"{option} {path} is an existing file, not a folder; choose another path")
-    existing = next((p for p in (path, *path.parents) if p.exists()), None)
-    if existing is not None and not existing.is_dir():
-        raise ValueError(f"{option} {path}: {existing} is a file, not a folder; choose another path")
-    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
-        raise ValueError(f"{option} {path}: cannot write in {existing} (permission denied); choose another path")
+    _check_writable_ancestor(path, path, option)
     return path

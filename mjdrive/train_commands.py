@@ -15,6 +15,7 @@ import sys
 import typing
 from pathlib import Path
 
+from mjdrive import atomic
 from mjdrive.cli_types import finite_float, nonneg_int
 
 HELP = {
@@ -86,6 +87,7 @@ def cmd_train_rl(args) -> int:
     if config.task not in mjdrive.tasks.ALL_TASKS:
         raise ValueError(f"unknown task {config.task!r}; valid tasks: {', '.join(mjdrive.tasks.ALL_TASKS)}")
     config.resolved()  # every number checked before the first actor starts
+    atomic.check_output_dir(config.out)
     summary = train(config)
     out = Path(config.out)
     promised = [out / "last.pt", out / "log.jsonl"]

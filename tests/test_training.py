@@ -170,3 +170,22 @@ def test_same_seed_same_actor_count_same_rollouts():
     a, b = once(), once()
     assert np.array_equal(a.actions, b.actions) and np.array_equal(a.obs["cameras"], b.obs["cameras"])
     assert np.array_equal(a.env_rewards, b.env_rewards) and np.array_equal(a.dones, b.dones)
+
+
+def test_bad_train_inputs_are_refused_before_any_actor_starts(tmp_path, state_demos):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    cases = [
+        (["train", "ppo", "--out", str(a_file)], "is an existing file, not a folder"),
+        (["train", "gail", "--out", str(tmp_path / "g"), "--dataset", str(state_demos), "--preset", "fast"],
+         "has cameras None, the policy reads 96x54"),
+        (["train", "bcgail", "--out", str(tmp_path / "b")], "bcgail needs --dataset"),
+        (["train", "ppo", "--out", str(tmp_path / "p"), "--actors", "7"], "must be a multiple of actors"),
+        (["train", "ppo", "--out", str(tmp_path / "p"), "--device", "cuda:7"], "cuda"),
+        (["train", "ppo", "--out", str(tmp_path / "p"), "--task", "short_rout"], "unknown task 'short_rout'"),
+        (["train", "ppo", "--out", str(tmp_path / "p"), "--lr", "inf"], "not a finite number"),
+    ]
+    for args, message in cases:
+        r = _run(args)
+        assert r.returncode == 2 and message in r.stderr, (args, r.stderr)
+    assert not (tmp_path / "g").exists() and not (tmp_path / "p").exists()  # nothing half-made
