@@ -150,3 +150,22 @@ def _t(obs):
     from mjdrive.agents.networks import to_tensors
 
     return to_tensors(obs)
+
+
+def test_expert_samples_from_disk_equal_those_from_memory(tmp_path):
+    """Datasets too large for memory are sampled from the file: the same samples for the same rng."""
+    from mjdrive.agents.learner import ExpertData
+    from mjdrive.dataset import record
+
+    record("short_route", 1, tmp_path / "d.h5", camera_size=(64, 36), progress=False)
+    camera = ExpertData(tmp_path / "d.h5", None).ds.camera_config
+    in_memory, on_disk = ExpertData(tmp_path / "d.h5", camera), ExpertData(tmp_path / "d.h5", camera, memory_limit=0)
+    assert in_memory.memory is not None and on_disk.memory is None
+    a_obs, a_act = in_memory.sample(50, np.random.default_rng(7))
+    b_obs, b_act = on_disk.sample(50, np.random.default_rng(7))
+    assert set(a_obs) == set(b_obs) == {"cameras", "speed", "target", "command"}
+    for k in a_obs:
+        np.testing.assert_array_equal(a_obs[k], b_obs[k])
+    np.testing.assert_array_equal(a_act, b_act)
+    with pytest.raises(ValueError, match="record the dataset with --width 96 --height 54"):
+        ExpertData(tmp_path / "d.h5", {**camera, "width": 96, "height": 54})
