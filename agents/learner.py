@@ -73,8 +73,7 @@ class ExpertData:
         self.ds = DemoDataset(path)
         have = self.ds.camera_config
         if camera is not None:
-            norm = (lambda d: json.loads(json.dumps(d)))
-            if have is None or norm(have) != norm(camera):
+            if have is None or _as_json(have) != _as_json(camera):
                 size = None if have is None else f"{have['width']}x{have['height']}"
                 raise ValueError(f"{path} has cameras {size}, the policy reads {camera['width']}x{camera['height']}: "
                                  f"record the dataset with --width {camera['width']} --height {camera['height']} "
@@ -96,6 +95,11 @@ class ExpertData:
             return {k: v[idx] for k, v in obs.items()}, actions[idx]
         obs, actions = self.ds.get(idx)
         return {k: obs[k] for k in self.keys}, actions
+
+
+def _as_json(value):
+    """Configs as they come back from a file (tuples as lists), for comparing."""
+    return json.loads(json.dumps(value))
 
 
 def actor_specs(config: PPOConfig) -> tuple[list[ActorSpec], ActorSpec]:
@@ -234,7 +238,7 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
         print(f"resuming from {last} at update {updates} ({interactions} interactions)", flush=True)
     elif config.init:
         init = load_checkpoint(config.init, device)
-        if init.get("camera") != camera:
+        if _as_json(init.get("camera")) != _as_json(camera):
             raise ValueError(f"{config.init} reads cameras {init.get('camera')}, this run {camera}: pick the "
                              "matching --preset")
         policy.load_state_dict(init["policy"])

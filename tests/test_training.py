@@ -189,3 +189,22 @@ def test_bad_train_inputs_are_refused_before_any_actor_starts(tmp_path, state_de
         r = _run(args)
         assert r.returncode == 2 and message in r.stderr, (args, r.stderr)
     assert not (tmp_path / "g").exists() and not (tmp_path / "p").exists()  # nothing half-made
+
+
+def test_init_from_a_bc_checkpoint_starts_from_its_weights(tmp_path):
+    from mjdrive.agents.bc import BCConfig, train_bc
+    from mjdrive.dataset import record
+
+    record("short_route", 1, tmp_path / "d.h5", camera_size=(96, 54), progress=False)
+    train_bc(BCConfig(dataset=str(tmp_path / "d.h5"), out=str(tmp_path / "bc"), epochs=1), progress=False)
+    bc = torch.load(tmp_path / "bc" / "best.pt", weights_only=False)["policy"]
+    out = tmp_path / "ppo"
+    r = _run(["train", "ppo", "--out", str(out), "--init", str(tmp_path / "bc" / "best.pt"), "--preset", "fast",
+              "--actors", "2", "--timesteps-per-update", "100", "--minibatch-size", "100", "--epochs", "1",
+              "--interactions", "100", "--lr", "0"])
+    assert r.returncode == 0 and "initialised the policy from" in r.stdout, r.stderr
+    after = torch.load(out / "last.pt", weights_only=False)["policy"]
+    assert all(torch.equal(bc[k], after[k]) for k in bc)  # lr 0: the BC weights, untouched
+    wrong = _run(["train", "ppo", "--out", str(tmp_path / "p2"), "--init", str(tmp_path / "bc" / "best.pt"),
+                  "--preset", "state"])
+    assert wrong.returncode == 2 and "pick the matching --preset" in wrong.stderr
