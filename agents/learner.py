@@ -165,6 +165,12 @@ def critic_update(critic, rollout, expert, config, rng, generator) -> dict:
     return {k: float(np.mean([s[k] for s in stats])) for k in stats[0]} if stats else {}
 
 
+def critic_rewards(critic, rollout) -> np.ndarray:
+    """The critic's reward for every (s, a) of a rollout, as (T, N)."""
+    flat = critic.rewards(rollout.flat_obs(slice(None)), rollout.actions.reshape(rollout.n_steps, -1))
+    return flat.reshape(rollout.dones.shape)
+
+
 @torch.no_grad()
 def evaluation_episode(evaluator: Actors, policy, device) -> dict:
     """One episode of the deterministic policy (the Gaussian's mean) from the route start."""
@@ -280,8 +286,7 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
                 entry = {}
                 if gail:  # the critic learns first; its rewards then drive PPO
                     entry.update(critic_update(critic, rollout, expert, config, rng, generator))
-                    rewards = critic.rewards(rollout.flat_obs(slice(None)),
-                                             rollout.actions.reshape(rollout.n_steps, -1)).reshape(rollout.dones.shape)
+                    rewards = critic_rewards(critic, rollout)
                 else:
                     rewards = rollout.env_rewards
                 if config.normalize_reward:

@@ -29,7 +29,8 @@ from mjdrive.actors import Actors
 from mjdrive.agents.bcgail import BCGAILConfig
 from mjdrive.agents.critic import Critic
 from mjdrive.agents.gail import GAILConfig
-from mjdrive.agents.learner import ExpertData, actor_specs, camera_dict, critic_update, ppo_update, train
+from mjdrive.agents.learner import (ExpertData, actor_specs, camera_dict, critic_rewards, critic_update, ppo_update,
+                                    train)
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.agents.ppo import PPOConfig
 from mjdrive.agents.rollout import collect, gae, stack_obs
@@ -78,8 +79,7 @@ def measure(cls, n: int, args) -> dict:
         t0 = time.perf_counter()
         critic = Critic(h, w, config.critic_hidden, config.critic_lr, config.critic_betas, config.gp_weight, config.reward)
         critic_update(critic, rollout, expert, config, rng, None)
-        rewards = critic.rewards(rollout.flat_obs(slice(None)), rollout.actions.reshape(rollout.n_steps, -1)
-                                 ).reshape(rollout.dones.shape)
+        rewards = critic_rewards(critic, rollout)
     adv, ret = gae(rewards, rollout.values, rollout.dones, rollout.trunc_values, rollout.last_values, 0.99, 0.95)
     ppo_update(policy, optimizer, rollout, adv, ret, config, rng, expert if isinstance(config, BCGAILConfig) else None,
                0.5)
