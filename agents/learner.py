@@ -3,8 +3,8 @@
     actors (N task processes, training mode) -> rollout (T x N) -> [GAIL: critic updates on
     rollout + expert batches -> rewards from D] -> return normalisation -> GAE -> PPO epochs
     [BC-GAIL: + alpha * BC loss on an expert minibatch] -> new weights -> actors.
-    Every `eval_every` updates: one deterministic episode from the route start on a separate
-    evaluator process -> log.jsonl, curve.png, train.rrd, best.pt.
+    Every `eval_every` updates: one deterministic episode (and one stochastic, with
+    `eval_stochastic`) from the route start on a separate evaluator process -> log.jsonl, curve.png, train.rrd, best.pt.
 
 The learner owns all randomness under one seed: torch (weights, action sampling, the gradient
 penalty's mixes) and numpy (minibatches, expert batches); actor k's task is seeded with
@@ -17,7 +17,8 @@ log.jsonl, one JSON object per update:
     included), train_score (mean paper score of the stochastic training episodes that ended in
     this rollout, or null), train_episodes, eval_score / eval_route_completion /
     eval_driving_score / eval_status (deterministic evaluation from the route start, when run,
-    else null), policy_loss, value_loss, bc_loss, alpha (BC-GAIL), critic_loss, wasserstein,
+    else null), eval_stochastic_score (one episode of the stochastic policy from the route start,
+    with eval_stochastic), policy_loss, value_loss, bc_loss, alpha (BC-GAIL), critic_loss, wasserstein,
     gradient_penalty, d_expert / d_policy (mean critic output on expert and policy samples),
     reward_mean (the reward PPO saw, after normalisation), interactions_per_s (this update, the
     whole loop) and its split: env_s, inference_s, update_s, eval_s, other_s (seconds).
@@ -172,13 +173,14 @@ def critic_rewards(critic, rollout) -> np.ndarray:
 
 
 @torch.no_grad()
-def evaluation_episode(evaluator: Actors, policy, device) -> dict:
-    """One episode of the deterministic policy (the Gaussian's mean) from the route start."""
+def evaluation_episode(evaluator: Actors, policy, device, generator=None) -> dict:
+    """One episode from the route start: of the deterministic policy (the Gaussian's mean), or
+    of the stochastic one when a torch generator is given to sample with."""
     policy.eval()
     obs = evaluator.reset()
     while True:
-        mean, _ = policy(to_tensors(stack_obs(obs), device))
-        r = evaluator.step(mean.cpu().numpy())[0]
+        action = policy.act(to_tensors(stack_obs(obs), device), generator is not None, generator)
+        r = evaluator.step(action.cpu().numpy())[0]
         if r.episode is not None:
             return r.episode
         obs = [r.observation]
@@ -300,10 +302,13 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
                 interactions += rollout.n_steps
                 t2 = time.perf_counter()
 
-                evaluation = None
+                evaluation = stochastic = None
                 if config.eval_every and updates % config.eval_every == 0:
                     evaluation = evaluation_episode(evaluator, policy, device)
                     evals.append(_eval_entry(evaluation, updates, interactions))
+                    if config.eval_stochastic:  # its own stream, seeded per update: training's is untouched
+                        sampler = torch.Generator(device=device).manual_seed(config.seed * 1_000_003 + updates)
+                        stochastic = evaluation_episode(evaluator, policy, device, sampler)
                 t3 = time.perf_counter()
                 scores = [e["paper_score"] for e in rollout.episodes]
                 entry = {"update": updates, "interactions": interactions, "wall_time": None,
@@ -312,6 +317,7 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
                          "eval_route_completion": evaluation["route_completion"] if evaluation else None,
                          "eval_driving_score": evaluation["driving_score"] if evaluation else None,
                          "eval_status": evaluation["status"] if evaluation else None,
+                         "eval_stochastic_score": stochastic["paper_score"] if stochastic else None,
                          "alpha": alpha, "reward_mean": float(rewards.mean()), **entry,
                          "env_s": rollout.env_time, "inference_s": rollout.inference_time, "update_s": t2 - t1,
                          "eval_s": t3 - t2}

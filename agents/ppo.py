@@ -75,6 +75,9 @@ class PPOConfig:
     """Fixed log-std of the Gaussian policy: steer, throttle (the paper)."""
     eval_every: int = 1
     """Updates between deterministic evaluation episodes from the route start (0: never)."""
+    eval_stochastic: bool = True
+    """At each evaluation also drive one episode of the stochastic policy from the route start (the
+    top panels of the paper's figures 5 and 6)."""
     eval_protocol: str = "paper"
     """paper: the evaluation episode ends at the first mistake; leaderboard: CARLA's rules."""
     actor_timeout: float = 120.0

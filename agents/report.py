@@ -10,7 +10,7 @@ import numpy as np
 
 def plot_curve(log: list[dict], path, title: str) -> Path:
     """Paper score vs environment interactions: stochastic training episodes and the
-    deterministic evaluation from the route start (the paper's figures 5 and 6)."""
+    deterministic (and stochastic) evaluations from the route start (the paper's figures 5 and 6)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -25,6 +25,10 @@ def plot_curve(log: list[dict], path, title: str) -> Path:
     ev = [e for e in log if e.get("eval_score") is not None]
     ax.plot([e["interactions"] for e in ev], [e["eval_score"] for e in ev], color="tab:red", marker="o", ms=3,
             label="evaluation (deterministic, from the route start)")
+    st = [e for e in log if e.get("eval_stochastic_score") is not None]
+    if st:
+        ax.plot([e["interactions"] for e in st], [e["eval_stochastic_score"] for e in st], color="tab:green",
+                marker=".", ms=3, alpha=0.8, label="evaluation (stochastic, from the route start)")
     ax.set_xlabel("environment interactions")
     ax.set_ylabel("paper score (dense points crossed without a mistake)")
     ax.set_title(title)

@@ -91,6 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
     from mjdrive import commands  # the data, evaluation and training commands
 
     commands.add_subcommands(sub)
+    from mjdrive import reproduce
+
+    reproduce.add_parser(sub)
     return parser
 
 
