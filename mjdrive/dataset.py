@@ -1,8 +1,20 @@
 """Demonstration datasets: expert episodes recorded to HDF5, loaded in batches without torch.
 
-Layout of a dataset file (format "mjdrive-demos", version 1), N samples in E episodes:
+Layout of a dataset file (format "mjdrive-demos", version 2), N samples in E episodes:
 
-    /observations/cameras  (N, 3, H, W, 3) uint8, gzip-compressed in chunks of 8 samples
+    /observations/cameras  the three camera images of every sample, stored by attrs["camera_codec"]:
+           "jpeg" (the default): (ceil(N / 8),) variable-length uint8, one baseline JPEG per chunk
+               of 8 samples: the chunk's 8 x 3 images tiled (rows = samples, columns = left,
+               centre, right views), each padded to a multiple of 16 pixels by repeating its edge
+               so no 16 x 16 JPEG block spans two images; attrs on the dataset: `frame_shape`
+               (3, H, W, 3), `samples_per_chunk` 8, `quality` (70 unless asked). Lossy: mean abs
+               error ~4 of 255 at 256x144, ~19 KB a sample against 69 KB with gzip. The default
+               from 256x144 up (`default_codec`).
+           "zstd": (N, 3, H, W, 3) uint8, lossless, HDF5 Zstandard filter (hdf5plugin) in chunks
+               of 8 samples; ~59 KB a sample at 256x144, 14 KB at 96x54. The default below
+               256x144.
+           Version 1 files (no camera_codec attr) hold (N, 3, H, W, 3) uint8 gzip chunks of 8; they
+           are read as they are. `benchmarks/dataset_codecs.py` measures the codecs.
     /observations/speed    (N, 1) float32      /observations/target  (N, 2) float32
     /observations/command  (N, 6) float32      /actions              (N, 2) float32 [steer, throttle]
     /executed_actions (N, 2) float32: what drove the car; /actions is the expert's action without
@@ -28,6 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
 import math
 import os
@@ -38,9 +51,22 @@ import numpy as np
 import mjdrive
 from mjdrive.atomic import check_output_file
 
-FORMAT, VERSION = "mjdrive-demos", 1
+FORMAT, VERSION = "mjdrive-demos", 2
+READABLE_VERSIONS = (1, 2)
 OBS_KEYS = ("cameras", "speed", "target", "command")
 CHUNK = 8
+CODECS = ("jpeg", "zstd", "gzip")  # gzip: version 1's layout, kept for tests of old files
+DEFAULT_QUALITY = 70
+
+
+def default_codec(width: int, height: int) -> str:
+    """How camera images are stored when no codec is given (benchmarks/dataset_codecs.py, real
+    frames): from the paper's 256x144 up, JPEG at quality 70, ~19 KB a sample, which puts a
+    10-episode 2.5 km route under 1 GB (no lossless codec measured comes near: Zstandard ~59 KB,
+    WebP lossless ~51 KB, gzip 69 KB); below, lossless Zstandard, which at 96x54 takes about
+    what gzip took (14 KB a sample) but decodes ~3.5x faster than gzip and than JPEG, and keeps
+    the frames the policy will see at test time exact."""
+    return "jpeg" if width * height >= 256 * 144 else "zstd"
 
 
 class DatasetError(ValueError):
@@ -59,25 +85,77 @@ def _hash_array(h, name: str, array: np.ndarray) -> None:
 def _hash_identity(h, attrs, episodes: dict) -> None:
     for key in IDENTITY_ATTRS:
         h.update(f"{key}={attrs.get(key)!s}".encode())
+    if "camera_codec" in attrs:  # version 2 on; absent, version 1's fingerprints stay as they were
+        h.update(f"camera_codec={attrs['camera_codec']!s}".encode())
     for key in sorted(episodes):
         _hash_array(h, f"episodes/{key}", np.asarray(episodes[key], dtype=np.int64))
 
 
+# -- camera codecs ------------------------------------------------------------------------------
+def _pad16(n: int) -> int:
+    return -(-n // 16) * 16
+
+
+def encode_chunk(frames: np.ndarray, quality: int = DEFAULT_QUALITY) -> np.ndarray:
+    """(n, V, H, W, 3) uint8 frames -> one JPEG (uint8 bytes) of the n x V images tiled.
+
+    One JPEG per chunk rather than per image: one decoder call per 8 samples instead of 24 makes
+    loading ~1.3x faster and the file ~5% smaller (measured). Edge padding to multiples of 16
+    keeps every 16 x 16 block (4:2:0 chroma) inside one image, so no view bleeds into another."""
+    from PIL import Image
+
+    n, v, h, w, c = frames.shape
+    H, W = _pad16(h), _pad16(w)
+    padded = np.pad(frames, ((0, 0), (0, 0), (0, H - h), (0, W - w), (0, 0)), mode="edge")
+    tile = padded.transpose(0, 2, 1, 3, 4).reshape(n * H, v * W, c)
+    buf = io.BytesIO()
+    Image.fromarray(tile).save(buf, format="JPEG", quality=int(quality), subsampling=2, optimize=True)
+    return np.frombuffer(buf.getvalue(), dtype=np.uint8)
+
+
+def decode_chunk(data: np.ndarray, frame_shape) -> np.ndarray:
+    """The inverse of encode_chunk: (n, V, H, W, 3) uint8."""
+    from PIL import Image
+
+    v, h, w, c = (int(x) for x in frame_shape)
+    H, W = _pad16(h), _pad16(w)
+    tile = np.asarray(Image.open(io.BytesIO(data.tobytes())).convert("RGB"))
+    if tile.shape[1] != v * W or tile.shape[0] % H:
+        raise ValueError(f"a {tile.shape[1]}x{tile.shape[0]} JPEG does not hold {v} views of {w}x{h}")
+    return tile.reshape(-1, H, v, W, c).transpose(0, 2, 1, 3, 4)[:, :, :h, :w]
+
+
+def _zstd():
+    import hdf5plugin  # registers the filter with HDF5 (a no-op after the first import)
+
+    return hdf5plugin.Zstd(clevel=9)
+
+
 # -- recording ----------------------------------------------------------------------------------
 class DatasetWriter:
-    def __init__(self, path, task: str, camera_config, town_spec, expert_config, cameras: bool = True):
+    """Writes a dataset file; `codec` is how camera images are stored ("jpeg" with `quality`, or
+    "zstd" lossless; "gzip" writes version 1's layout)."""
+
+    def __init__(self, path, task: str, camera_config, town_spec, expert_config, cameras: bool = True,
+                 codec: str | None = None, quality: int = DEFAULT_QUALITY):
         import h5py
 
+        codec = codec or default_codec(camera_config.width, camera_config.height)
+        check_codec(codec, quality)
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.f = h5py.File(self.partial, "w")
-        self.f.attrs.update(format=FORMAT, format_version=VERSION, task=task, complete=False,
-                            mjdrive_version=mjdrive.__version__,
+        self.f.attrs.update(format=FORMAT, format_version=VERSION if codec != "gzip" else 1, task=task,
+                            complete=False, mjdrive_version=mjdrive.__version__,
                             town_spec=json.dumps(town_spec.to_dict()),
                             camera_config=json.dumps(camera_config.to_dict() if cameras else None),
                             expert_config=json.dumps(dataclasses.asdict(expert_config)))
+        if codec != "gzip":
+            self.f.attrs["camera_codec"] = codec
         self.cameras = cameras
+        self.codec, self.quality = codec, int(quality)
+        self._pending = None  # jpeg: frames of the chunk not yet full (chunks span episodes)
         self.n = 0
         self.episodes: list[dict] = []
         self._sets = {}
@@ -87,8 +165,11 @@ class DatasetWriter:
     def _append(self, name, array, compress=False):
         array = np.asarray(array)
         if name not in self._sets:
-            kwargs = dict(compression="gzip", compression_opts=4, shuffle=False,
-                          chunks=(CHUNK,) + array.shape[1:]) if compress else {}
+            kwargs = {}
+            if compress and self.codec == "zstd":
+                kwargs = dict(compression=_zstd(), chunks=(CHUNK,) + array.shape[1:])
+            elif compress:
+                kwargs = dict(compression="gzip", compression_opts=4, shuffle=False, chunks=(CHUNK,) + array.shape[1:])
             self._sets[name] = self.f.create_dataset(name, shape=(0,) + array.shape[1:],
                                                      maxshape=(None,) + array.shape[1:],
                                                      dtype=array.dtype, **kwargs)
@@ -97,13 +178,38 @@ class DatasetWriter:
         ds.resize(ds.shape[0] + len(array), axis=0)
         ds[-len(array):] = array
 
+    def _append_jpeg(self, frames, final: bool = False):
+        import h5py
+
+        name = "observations/cameras"
+        frames = np.asarray(frames, dtype=np.uint8)
+        if name not in self._sets:
+            d = self.f.create_dataset(name, shape=(0,), maxshape=(None,), chunks=(64,),
+                                      dtype=h5py.vlen_dtype(np.uint8))
+            d.attrs.update(frame_shape=frames.shape[1:], samples_per_chunk=CHUNK, quality=self.quality)
+            self._sets[name] = d
+        if len(frames):
+            _hash_array(self._hash, name, frames)  # what the expert saw; the codec is in the attrs
+        if self._pending is not None and len(self._pending):
+            frames = np.concatenate([self._pending, frames])
+        full = len(frames) if final else len(frames) - len(frames) % CHUNK
+        d = self._sets[name]
+        chunks = [encode_chunk(frames[i:i + CHUNK], self.quality) for i in range(0, full, CHUNK)]
+        if chunks:
+            d.resize(d.shape[0] + len(chunks), axis=0)
+            d[-len(chunks):] = chunks
+        self._pending = frames[full:]
+
     def add_episode(self, observations: dict, actions, rewards, poses, seed: int, infractions: list,
                     paper_score: int, executed_actions=None):
         n = len(actions)
         for k in OBS_KEYS:
             if k == "cameras" and not self.cameras:
                 continue
-            self._append(f"observations/{k}", observations[k], compress=(k == "cameras"))
+            if k == "cameras" and self.codec == "jpeg":
+                self._append_jpeg(observations[k])
+            else:
+                self._append(f"observations/{k}", observations[k], compress=(k == "cameras"))
         self._append("actions", np.asarray(actions, dtype=np.float32))
         self._append("executed_actions", np.asarray(actions if executed_actions is None else executed_actions,
                                                     dtype=np.float32))
@@ -116,6 +222,8 @@ class DatasetWriter:
     def close(self):
         """Finish the file and move it under its final name."""
         f = self.f
+        if self.cameras and self.codec == "jpeg" and self._pending is not None:
+            self._append_jpeg(self._pending[:0], final=True)  # the last, partial chunk
         table = {key: np.array([e[key] for e in self.episodes], dtype=np.int64)
                  for key in ("start", "length", "seed", "paper_score")}
         for key, column in table.items():
@@ -134,15 +242,26 @@ class DatasetWriter:
             self.partial.unlink(missing_ok=True)
 
 
+def check_codec(codec: str | None, quality: int = DEFAULT_QUALITY) -> None:
+    if codec is not None and codec not in CODECS:
+        raise ValueError(f"camera codec must be one of {', '.join(CODECS[:2])} (gzip: the old layout), got {codec!r}")
+    if isinstance(quality, bool) or not isinstance(quality, (int, np.integer)) or not 1 <= quality <= 95:
+        raise ValueError(f"JPEG quality must be a whole number from 1 to 95, got {quality!r}")
+
+
 def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144), cameras: bool = True,
-           steer_noise: float = 0.01, progress: bool = True) -> dict:
-    """Record `episodes` expert episodes of `task` (seeds seed, seed+1, ...) into `out`."""
+           steer_noise: float = 0.01, progress: bool = True, codec: str | None = None,
+           quality: int = DEFAULT_QUALITY) -> dict:
+    """Record `episodes` expert episodes of `task` (seeds seed, seed+1, ...) into `out`; camera
+    images stored with `codec` ("jpeg" at `quality`, or "zstd", lossless; default
+    `default_codec(w, h)`)."""
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise ValueError(f"episodes must be a whole number of at least 1, got {episodes!r}")
     if not (isinstance(steer_noise, (int, float)) and math.isfinite(steer_noise) and steer_noise >= 0):
         raise ValueError(f"steer_noise must be a finite number >= 0, got {steer_noise!r}")
     # checked before recording: a path that cannot take the file would lose the whole recording
     check_output_file(out)
+    check_codec(codec, quality)
     import mjdrive.tasks
     from mjdrive.expert import Expert, ExpertConfig
     from mjdrive.scoring import paper_score
@@ -152,7 +271,8 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
     env = mjdrive.tasks.load(task, seed=seed, cameras=cameras, camera_size=camera_size)
     config = ExpertConfig(steer_noise=steer_noise)
     t = env.task
-    writer = DatasetWriter(out, task, t.cameras or CameraConfig(), t.network.spec, config, cameras)
+    writer = DatasetWriter(out, task, t.cameras or CameraConfig(), t.network.spec, config, cameras,
+                           codec=codec, quality=quality)
     total_infractions = 0
     bar = tqdm(total=episodes, desc=f"record {task}", unit="episode", disable=not progress)
     try:
@@ -187,6 +307,43 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
             "size_mb": round(Path(out).stat().st_size / 1e6, 1), "infractions": total_infractions}
 
 
+def recode(src, dst, codec: str | None = None, quality: int = DEFAULT_QUALITY) -> dict:
+    """Copy dataset `src` (any readable version) to `dst` with camera images stored by `codec`
+    (default `default_codec` of its size): how a version 1 gzip file becomes a smaller, faster one
+    without driving again. Episodes, seeds, infractions and the recording's attrs are kept."""
+    from types import SimpleNamespace
+
+    from mjdrive.expert import ExpertConfig
+
+    check_output_file(dst)
+    check_codec(codec, quality)
+    ds = DemoDataset(src)
+    a = ds.f.attrs
+    cams = ds.camera_config
+    cam = SimpleNamespace(width=cams["width"], height=cams["height"], to_dict=lambda: cams) if cams else None
+    spec = SimpleNamespace(to_dict=lambda: json.loads(a["town_spec"]))
+    writer = DatasetWriter(dst, ds.task, cam or SimpleNamespace(width=0, height=0, to_dict=lambda: None), spec,
+                           ExpertConfig(), cameras=cam is not None, codec=codec, quality=quality)
+    writer.f.attrs["expert_config"] = a["expert_config"]  # the recording's, not today's defaults
+    try:
+        scores = ds.f["episodes/paper_score"][:]
+        seeds = ds.f["episodes/seed"][:]
+        for e in range(ds.n_episodes):
+            idx = ds.episode_indices([e])
+            obs, actions = ds.get(idx)
+            lo, hi = int(idx[0]), int(idx[-1]) + 1
+            extra = {k: ds.f[k][lo:hi] for k in ("executed_actions", "rewards", "poses")}
+            writer.add_episode(obs, actions, extra["rewards"], extra["poses"], int(seeds[e]), ds.infractions[e],
+                               int(scores[e]), extra["executed_actions"])
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    finally:
+        ds.close()
+    return {"path": str(dst), "samples": writer.n, "size_mb": round(Path(dst).stat().st_size / 1e6, 1)}
+
+
 # -- loading ------------------------------------------------------------------------------------
 class DemoDataset:
     """A recorded dataset, checked on open. `camera_config` (if given) must match the file's."""
@@ -207,8 +364,10 @@ class DemoDataset:
         a = self.f.attrs
         if a.get("format") != FORMAT:
             raise DatasetError(f"{self.path} is not an mjdrive demonstration file (format={a.get('format')!r})")
-        if int(a.get("format_version", -1)) != VERSION:
-            raise DatasetError(f"{self.path} has format version {a.get('format_version')}, this mjdrive reads {VERSION}")
+        if int(a.get("format_version", -1)) not in READABLE_VERSIONS:
+            raise DatasetError(f"{self.path} has format version {a.get('format_version')}, this mjdrive "
+                               f"{mjdrive.__version__} reads versions {', '.join(map(str, READABLE_VERSIONS))}; "
+                               f"upgrade mjdrive (pip install -U mjdrive) or record the dataset again")
         if not a.get("complete", False):
             raise DatasetError(f"{self.path} was not finished (recording interrupted); record it again")
         self.task = str(a["task"])
@@ -221,19 +380,84 @@ class DemoDataset:
                 raise DatasetError(f"{self.path} was recorded with cameras {have}, but {asked} was asked for; "
                                    f"record a dataset with that camera config or load without one")
         self.n_samples = int(a["n_samples"])
+        self.camera_codec = str(a.get("camera_codec", "gzip"))
+        if self.camera_codec not in CODECS:
+            raise DatasetError(f"{self.path} stores camera images as {self.camera_codec!r}, which this mjdrive "
+                               f"{mjdrive.__version__} cannot decode; upgrade mjdrive or record the dataset again")
+        if self.camera_codec == "zstd":
+            try:
+                import hdf5plugin  # noqa: F401  registers the Zstandard filter with HDF5
+            except ImportError:
+                raise DatasetError(f"{self.path} is compressed with Zstandard: pip install hdf5plugin") from None
+        self._decoded = (None, None)  # (chunk index, frames): the last JPEG chunk decoded
+        self._small: dict[str, np.ndarray] = {}  # the non-image arrays, read whole on first use
+        self._dsets: dict = {}  # h5py lookups by name cost ~1 ms each: done once
         self.episode_start = self.f["episodes/start"][:]
         self.episode_length = self.f["episodes/length"][:]
         try:
             lengths = {k: self.f[f"observations/{k}"].shape[0] for k in self.f["observations"]}
             lengths["actions"] = self.f["actions"].shape[0]
+            if self.jpeg:  # one entry per chunk of samples
+                lengths["cameras"] = min(self.n_samples, lengths["cameras"] * self._per_chunk)
             if set(lengths.values()) != {self.n_samples}:
                 raise DatasetError(f"{self.path} is inconsistent: dataset lengths {lengths} != {self.n_samples}")
             if "cameras" in self.f["observations"]:
-                self.f["observations/cameras"][-1]  # a truncated file fails here
+                self._read("observations/cameras", self.n_samples - 1, self.n_samples)  # a truncated file fails here
         except (KeyError, OSError) as exc:
             raise DatasetError(f"{self.path} is damaged ({exc}); record it again") from exc
         self.infractions = json.loads(a["infractions"])
         self.fingerprint = str(a["fingerprint"]) if "fingerprint" in a else self._legacy_fingerprint()
+
+    @property
+    def jpeg(self) -> bool:
+        return self.camera_codec == "jpeg" and "cameras" in self.f["observations"]
+
+    @property
+    def _per_chunk(self) -> int:
+        return int(self.f["observations/cameras"].attrs["samples_per_chunk"])
+
+    @property
+    def frame_shape(self) -> tuple | None:
+        """(3, H, W, 3) of a sample's camera images, whatever the codec; None without cameras."""
+        if "cameras" not in self.f["observations"]:
+            return None
+        d = self.f["observations/cameras"]
+        return tuple(int(x) for x in d.attrs["frame_shape"]) if self.jpeg else tuple(d.shape[1:])
+
+    def sample_nbytes(self, keys=None) -> int:
+        """Bytes one decoded sample takes in memory (observations of `keys`, default all), for
+        deciding whether a dataset fits in memory; the stored sizes say nothing about it."""
+        total = 0
+        for k in keys if keys is not None else self.keys():
+            d = self.f[f"observations/{k}"]
+            shape = self.frame_shape if k == "cameras" else d.shape[1:]
+            total += int(np.prod(shape)) * (1 if k == "cameras" else d.dtype.itemsize)
+        return total
+
+    def _dset(self, name: str):
+        if name not in self._dsets:
+            self._dsets[name] = self.f[name]
+        return self._dsets[name]
+
+    def _read_jpeg(self, a: int, b: int) -> np.ndarray:
+        d = self._dset("observations/cameras")
+        per = self._per_chunk
+        parts = []
+        for c in range(a // per, (b - 1) // per + 1) if b > a else ():
+            if self._decoded[0] != c:  # consecutive runs often share a chunk: decode it once
+                try:
+                    frames = decode_chunk(d[c], self.frame_shape)
+                except (OSError, ValueError) as exc:
+                    lo, hi = c * per, min(self.n_samples, (c + 1) * per)
+                    raise DatasetError(f"{self.path} is damaged: samples {lo}..{hi - 1} of /observations/cameras "
+                                       f"cannot be read ({exc}); record it again with `mjdrive record` (or copy it "
+                                       f"again if it was transferred)") from None
+                self._decoded = (c, frames)
+            frames = self._decoded[1]
+            parts.append(frames[max(a - c * per, 0):min(b - c * per, len(frames))])
+        if not parts:
+            return np.zeros((0,) + self.frame_shape, dtype=np.uint8)
+        return np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
 
     def _legacy_fingerprint(self) -> str:
         h = hashlib.sha256()
@@ -241,13 +465,15 @@ class DemoDataset:
         names = [f"observations/{k}" for k in sorted(self.f["observations"])] + ["actions", "executed_actions",
                                                                                "rewards", "poses"]
         for name in (n for n in names if n in self.f):
-            d = self.f[name]
-            _hash_array(h, name, self._read(name, 0, min(CHUNK, len(d))))
-            _hash_array(h, name, self._read(name, max(0, len(d) - CHUNK), len(d)))
+            n = self.n_samples  # every array holds one row per sample (a JPEG entry holds 8)
+            _hash_array(h, name, self._read(name, 0, min(CHUNK, n)))
+            _hash_array(h, name, self._read(name, max(0, n - CHUNK), n))
         return "legacy-sha256:" + h.hexdigest()
 
     def _read(self, name: str, a: int, b: int) -> np.ndarray:
-        d = self.f[name]
+        if name == "observations/cameras" and self.jpeg:
+            return self._read_jpeg(a, b)
+        d = self._dset(name)
         try:
             return d[a:b]
         except OSError as exc:  # h5py: a compressed chunk that does not inflate
@@ -291,7 +517,15 @@ class DemoDataset:
         runs = [(int(r[0]), int(r[-1]) + 1) for r in np.split(idx, breaks) if len(r)]
 
         def read(name):
-            return np.concatenate([self._read(name, a, b) for a, b in runs]) if runs else self.f[name][:0]
+            if name != "observations/cameras":
+                # the small arrays (11 floats a sample) are read once: per-run h5py reads cost
+                # ~1 ms each, which made them, not the images, the loader's bottleneck
+                if name not in self._small:
+                    self._small[name] = self._read(name, 0, self.n_samples)
+                return self._small[name][idx]
+            if not runs:
+                return self._read(name, 0, 0)
+            return np.concatenate([self._read(name, a, b) for a, b in runs])
 
         return {k: read(f"observations/{k}") for k in self.keys()}, read("actions")
 

@@ -27,7 +27,7 @@ def test_recorded_dataset_contents(short_dataset):
     assert obs["cameras"].dtype == np.uint8 and obs["cameras"].shape == (10, 3, 36, 64, 3)
     assert actions.shape == (10, 2) and np.all(np.abs(actions[:, 0]) <= 1)
     with h5py.File(path) as f:
-        assert f["observations/cameras"].compression == "gzip"
+        assert f.attrs["camera_codec"] == "zstd" and f.attrs["format_version"] == 2
         assert json.loads(f.attrs["town_spec"])["seed"] == 1
         assert f["rewards"][:].sum() == 3 * 80  # every episode scores the whole route
         assert list(f["episodes/paper_score"][:]) == [80, 80, 80]

@@ -41,9 +41,10 @@ def test_files_without_a_fingerprint_get_a_stable_one(one_episode, tmp_path):
     assert a == b and a.startswith("legacy-sha256:")
 
 
-def test_a_bad_compressed_chunk_names_file_samples_and_fix(one_episode, tmp_path):
+def test_a_bad_compressed_chunk_names_file_samples_and_fix(tmp_path):
+    # lossless images are HDF5-filtered chunks (JPEG entries are tested in test_codecs.py)
     bad = tmp_path / "bad.h5"
-    shutil.copy(one_episode, bad)
+    record("short_route", 1, bad, seed=0, camera_size=SIZE, progress=False, codec="zstd")
     with h5py.File(bad) as f:
         d = f["observations/cameras"]
         n = d.shape[0]
