@@ -11,13 +11,21 @@ The file either sets `AGENT = MyAgent` or defines exactly one class with `setup`
 `act`. Optional attributes: `name` (agent id in the results) and `camera_size` ((w, h) the agent
 wants; None for state-only agents).
 
-results.json schema (version 1): {"schema": "mjdrive-results/1", "agent": id, "mjdrive_version",
-"git_commit", "episodes": [{task, episode, seed, route, status, paper_score, paper_score_max,
-route_completion, infraction_penalty, driving_score, infractions_per_km, distance_driven, duration,
-km_completed, infractions: [{kind, step, time, position, detail}]}], "global": {task: {n_episodes,
-paper_score, route_completion, driving_score, infraction_penalty: {mean, std}, infractions_per_km}}},
-plus "tasks", "episodes_per_task", "complete" (false while running or after a failure) and
-"error" (null, or {agent, task, episode, call, exception, message, log}). The file is strict JSON:
+results.json schema (version 1), every field written:
+
+    {"schema": "mjdrive-results/1", "agent": id, "mjdrive_version", "git_commit" (null outside git),
+     "stochastic": bool (sampled actions / expert steering noise), "seed": int (episode k of every
+     task has seed SEED + k: the expert's noise, the route draws), "protocol": "leaderboard" | "paper",
+     "tasks": [names], "episodes_per_task": int,
+     "complete": bool (false while running or after a failure),
+     "error": null | {agent, task, episode, call, exception, message, log},
+     "episodes": [{task, episode, seed, route, status, paper_score, paper_score_max,
+                   route_completion, infraction_penalty, driving_score, infractions_per_km,
+                   distance_driven, duration, km_completed,
+                   infractions: [{kind, step, time, position, detail}],
+                   trajectory: [[x, y], ...] (metres, at most ~400 points of the drive)}],
+     "global": {task: {n_episodes, paper_score, route_completion, driving_score,
+                       infraction_penalty: {mean, std}, infractions_per_km, paper_score_max}}} The file is strict JSON:
 a value that does not exist (a mean over no episodes) is null, never NaN. Infractions per km use
 km of route completed floored at 1 m (mjdrive.scoring.MIN_KM), in the episode and the summary.
 """
@@ -64,10 +72,12 @@ class ExpertAgent:
         self.seed = config.get("seed", 0)
         self.expert = None
 
-    def bind_env(self, env):
+    def bind_env(self, env, seed: int | None = None):
+        """A new expert for each episode, its noise seeded with the episode's recorded seed: one
+        seed for all episodes made every --stochastic episode the same drive."""
         from mjdrive.expert import Expert
 
-        self.expert = Expert(env, self.config, seed=self.seed)
+        self.expert = Expert(env, self.config, seed=self.seed if seed is None else seed)
 
     def reset(self):
         self.expert.reset()
@@ -172,12 +182,13 @@ def _check_action(agent, action, n: int, where: str) -> np.ndarray:
     return a
 
 
-def run_episode(env, agent, logger=None, episode_name: str = "", where: str = ""):
+def run_episode(env, agent, logger=None, episode_name: str = "", where: str = "", seed: int | None = None):
     """Drive one episode from the route start; returns (record, status). Agent failures raise
-    AgentCallError / AgentError naming the agent, the call and the step."""
+    AgentCallError / AgentError naming the agent, the call and the step. `seed` (the episode's
+    recorded seed) goes to agents with `bind_env(env, seed)`, such as the expert."""
     ts = env.reset()
     if hasattr(agent, "bind_env"):
-        agent.bind_env(env)
+        agent.bind_env(env, seed=seed)
     _call(agent, "reset", where)
     if logger is not None:
         logger.begin_episode(episode_name, env)
@@ -312,7 +323,7 @@ def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool =
                     continue
                 prefix = getattr(logger, "episode_prefix", "")
                 record, status = run_episode(env, agent, logger, f"{prefix + '_' if prefix else ''}{task}_{k}",
-                                             where=f"task {task}, episode {k}")
+                                             where=f"task {task}, episode {k}", seed=seed + k)
                 scores = score_episode(record)
                 results["episodes"].append({
                     "task": task, "episode": k, "seed": seed + k, "route": record.route.name, "status": status,
