@@ -269,12 +269,12 @@ def reproduce(config: ReproduceConfig) -> dict:
     from mjdrive.reproduce_report import collect_results, write_report
 
     config = config.resolved()
-    out = atomic.check_output_dir(config.out)
-    out.mkdir(parents=True, exist_ok=True)
-    check_plan(config)
     from mjdrive.agents.device import resolve_device
 
+    out = atomic.check_output_dir(config.out)
     resolve_device(config.device)  # a missing GPU is named before any work
+    out.mkdir(parents=True, exist_ok=True)
+    check_plan(config)
     timings = Timings(out)
     learners = [m for m in config.methods if m != "bc"]
     stages = 1 + ("bc" in config.methods) + len(learners) + 2

@@ -23,12 +23,12 @@ import math
 
 import dm_env
 import numpy as np
-from dm_control import mujoco as dm_mujoco
 from dm_control.rl import control
 from dm_control.suite import base
 from dm_env import specs
 
 from mjdrive.car import Controls
+from mjdrive.physics import DrivingPhysics
 from mjdrive.infractions import (COLLISION_LAYOUT, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE,
                                  ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT, Infraction, InfractionConfig,
                                  InfractionMonitor)
@@ -98,8 +98,8 @@ class RouteTask(base.Task):
         return compiled_model(self.render_xml)
 
     def _bind(self, physics):
-        if self.world is None or self.world.model is not physics.model.ptr:
-            self.world = World(physics.model.ptr, physics.data.ptr, self.network)
+        if self.world is None or self.world is not physics.car:
+            self.world = physics.car
             if self.cameras is not None:
                 if self.rig is not None:
                     self.rig.close()
@@ -120,7 +120,7 @@ class RouteTask(base.Task):
             start = int(self.random.randint(0, self.route.n_dense - 1)) if self.mode == TRAINING else 0
         self._restart_index = None
         x, y, heading = self.route.start_pose(start)
-        self.world.place_car(x, y, heading)
+        physics.place_car(x, y, heading)
         physics.data.time = 0.0
         self.tracker.reset(start)
         self.monitor.reset(0.0)
@@ -156,6 +156,9 @@ class RouteTask(base.Task):
         self.world.apply(Controls.from_array(action, allow_brake=self.brake))
 
     def after_step(self, physics):
+        if physics.divergence:
+            self.diverged(physics)
+            return
         self.step_count += 1
         pos = self.world.position[:2].copy()
         t = float(physics.data.time)
@@ -212,15 +215,18 @@ class RouteTask(base.Task):
                              outside_lanes_m=self.outside_lanes_m)
 
     def diverged(self, physics):
-        """The physics blew up this step: end the episode with a reason instead of raising."""
+        """The physics blew up this step: end the episode with a reason instead of raising (the
+        observation stays the last finite one)."""
         self.step_count += 1
         inf = Infraction(PHYSICS_DIVERGENCE, self.step_count, float(self._times[-1]),
-                         tuple(self._positions[-1]), "MuJoCo reported an unstable simulation")
+                         tuple(self._positions[-1]), f"MuJoCo reported an unstable simulation: {physics.divergence}")
         self.new_points = 0
         self._ended_by = PHYSICS_DIVERGENCE
         self._log_step(self._positions[-1], self._times[-1], [inf])
 
     def get_observation(self, physics):
+        if physics.divergence and self._last_obs is not None:
+            return self._last_obs
         w = self.world
         obs = collections.OrderedDict()
         if self.rig is not None:
@@ -275,9 +281,9 @@ class RouteTask(base.Task):
 
 
 class RouteEnvironment(control.Environment):
-    """dm_control's Environment, except that a physics divergence ends the episode with the
-    infraction `physics_divergence` instead of raising PhysicsError, and that an episode can be
-    snapshot and restored (`get_state` / `set_state`)."""
+    """dm_control's Environment (its own `step`), plus episode snapshots: `get_state` /
+    `set_state`. A physics divergence ends the episode with the infraction `physics_divergence`
+    (the physics catches it, the task ends the episode) instead of raising PhysicsError."""
 
     def get_state(self) -> dict:
         """A picklable snapshot of the episode in progress (call after reset or step)."""
@@ -310,32 +316,8 @@ class RouteEnvironment(control.Environment):
         return dm_env.TimeStep(kind, None if kind == dm_env.StepType.FIRST else 0.0,
                                None if kind == dm_env.StepType.FIRST else 1.0, obs)
 
-    def step(self, action):
-        if self._reset_next_step:
-            self._reset_next_step = False
-            return self.reset()
-        self._task.before_step(action, self._physics)
-        try:
-            self._physics.step(self._n_sub_steps)
-            diverged = self._task.world.is_unstable()
-        except control.PhysicsError:
-            diverged = True
-        if diverged:
-            self._task.diverged(self._physics)
-            self._reset_next_step = True
-            return dm_env.TimeStep(dm_env.StepType.LAST, 0.0, 0.0, self._task._last_obs)
-        self._task.after_step(self._physics)
-        reward = self._task.get_reward(self._physics)
-        observation = self._task.get_observation(self._physics)
-        self._step_count += 1
-        discount = self._task.get_termination(self._physics)
-        if discount is not None:
-            self._reset_next_step = True
-            return dm_env.TimeStep(dm_env.StepType.LAST, reward, discount, observation)
-        return dm_env.TimeStep(dm_env.StepType.MID, reward, 1.0, observation)
-
 
 def make_environment(xml: str, task: RouteTask) -> RouteEnvironment:
-    physics = dm_mujoco.Physics.from_xml_string(xml)
+    physics = DrivingPhysics.from_world_xml(xml, task.network, task.render_xml)
     # the task's own route timeout ends episodes; no dm_control step limit on top
     return RouteEnvironment(physics, task, time_limit=float("inf"), n_sub_steps=SUBSTEPS)

@@ -1,0 +1,128 @@
+"""`mjdrive reproduce` end to end on a tiny budget: real recording, training, kills and evaluations."""
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+MJDRIVE = [sys.executable, "-m", "mjdrive.cli"]
+TINY = ["--methods", "bc", "bcgail", "--seeds", "1", "--interactions", "800", "--actors", "2",
+        "--timesteps-per-update", "400", "--demonstrations", "2", "--bc-epochs", "2", "--eval-episodes", "2",
+        "--generalisation-routes", "2"]
+
+
+def _run(args, timeout=900):
+    return subprocess.run(MJDRIVE + args, capture_output=True, text=True, timeout=timeout)
+
+
+def _log(run: Path) -> list[dict]:
+    p = run / "log.jsonl"
+    return [json.loads(x) for x in p.read_text().splitlines()] if p.exists() else []
+
+
+@pytest.mark.slow
+def test_reproduce_resumes_after_a_kill_and_its_report_matches_its_results(tmp_path):
+    out = tmp_path / "exp"
+    args = ["reproduce", "short_route", "--out", str(out), *TINY]
+    proc = subprocess.Popen(MJDRIVE + args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    run = out / "bcgail" / "seed0"
+    deadline = time.monotonic() + 600
+    while not _log(run) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+    assert proc.poll() is None, "the experiment ended before it could be killed"
+    import os
+
+    os.killpg(proc.pid, signal.SIGKILL)  # the command and its actors, mid-way through BC-GAIL
+    proc.wait()
+    bc_checkpoint = out / "bc" / "seed0" / "last.pt"
+    bc_mtime = bc_checkpoint.stat().st_mtime_ns
+    assert len(_log(run)) == 1 and not (out / "results.json").exists()
+
+    r = _run(args)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert bc_checkpoint.stat().st_mtime_ns == bc_mtime, "finished BC was trained again"
+    assert [e["update"] for e in _log(run)] == [1, 2]  # resumed after update 1, not restarted
+    for name in ("results.json", "report.md", "curves.png", "trajectories.png", "trajectories.rrd"):
+        assert f"wrote {out / name}" in r.stdout and (out / name).stat().st_size > 0
+
+    results = json.loads((out / "results.json").read_text())  # strict JSON
+    assert results["schema"] == "mjdrive-reproduction/1" and results["methods"] == ["bc", "bcgail"]
+    runs = {r["method"]: r for r in results["runs"]}
+    assert runs["bcgail"]["interactions"] == 800 and runs["bcgail"]["trained"] == "interactions800"
+    for method in ("bc", "bcgail"):
+        s = results["summary"][method]
+        assert s["deterministic"]["paper_score"]["n"] == 2 and s["stochastic"]["paper_score"]["n"] == 2
+        assert s["generalisation"]["paper_score"]["n"] == 2
+        for kind in ("deterministic", "stochastic", "generalisation"):
+            ev = json.loads((out / "eval" / method / "seed0" / runs[method]["trained"] / kind / "results.json")
+                            .read_text())
+            scores = [e["paper_score"] for e in ev["episodes"]]
+            assert s[kind]["paper_score"]["mean"] == pytest.approx(sum(scores) / len(scores), abs=0.01)
+
+    # every number of the paper's table in report.md is the one in results.json
+    report = (out / "report.md").read_text()
+    for method, name in (("bc", "BC"), ("bcgail", "BC-GAIL")):
+        row = next(line for line in report.splitlines() if line.startswith(f"| {name} | "))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        det = results["summary"][method]["deterministic"]["paper_score"]
+        sto = results["summary"][method]["stochastic"]["paper_score"]
+        assert cells[2] == f"{det['mean']:.1f} ± {det['std']:.1f}"
+        assert cells[4] == f"{sto['mean']:.1f} ± {sto['std']:.1f}"
+    assert results["git_commit"] is None or results["git_commit"][:7] in report
+
+    # run again: everything is reused, nothing retrained
+    r = _run(args, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "bcgail seed 0: finished (800 interactions)" in r.stdout
+    assert bc_checkpoint.stat().st_mtime_ns == bc_mtime and len(_log(run)) == 2
+
+    # a fixed setting changed on a later sitting is refused with the difference named, before any work
+    r = _run(["reproduce", "short_route", "--out", str(out), *TINY[:-2], "--generalisation-routes", "3"])
+    assert r.returncode == 2 and "generalisation_routes: 2 there, 3 now" in r.stderr
+
+
+@pytest.mark.parametrize("args, message", [
+    (["reproduce", "random_route", "--out", "{out}"], "invalid choice: 'random_route'"),
+    (["reproduce", "short_route", "--out", "{out}", "--methods", "dagger"], "invalid choice: 'dagger'"),
+    (["reproduce", "short_route", "--out", "{out}", "--seeds", "0"], "seeds must be at least 1"),
+    (["reproduce", "short_route", "--out", "{out}", "--preset", "state"], "invalid choice: 'state'"),
+    (["reproduce", "short_route", "--out", "{out}", "--device", "tpu"], "tpu"),
+    (["reproduce", "short_route", "--out", "{file}"], "is an existing file"),
+])
+def test_bad_reproduce_arguments_are_refused_before_any_work(tmp_path, args, message):
+    (tmp_path / "file").write_text("x")
+    args = [a.format(out=tmp_path / "exp", file=tmp_path / "file") for a in args]
+    r = _run(args, timeout=120)
+    assert r.returncode == 2
+    assert message in r.stderr, r.stderr
+    assert not (tmp_path / "exp" / "data").exists()
+
+
+def test_report_tables_are_formatted_from_the_results(tmp_path):
+    from mjdrive.reproduce_report import generalisation_table, leaderboard_table, main_table, ms, pooled
+
+    def ep(score, km, n_inf, maximum=80):
+        return {"paper_score": score, "paper_score_max": maximum, "route_completion": score / maximum * 100,
+                "infraction_penalty": 0.65 ** n_inf, "driving_score": score / maximum * 100 * 0.65 ** n_inf,
+                "km_completed": km, "infractions": [{}] * n_inf}
+
+    seed0, seed1 = {"episodes": [ep(80, 0.1, 0), ep(40, 0.05, 1)]}, {"episodes": [ep(20, 0.025, 2)]}
+    p = pooled([seed0, seed1])
+    assert p["paper_score"] == {"mean": pytest.approx(46.67, abs=0.01), "std": pytest.approx(24.94, abs=0.01), "n": 3}
+    assert p["paper_score_seed_means"] == [60.0, 20.0]
+    assert p["infractions_per_km"] == pytest.approx(3 / 0.175, abs=1e-3)
+    summary = {"deterministic": p, "stochastic": None, "generalisation": p,
+               "first_full_route": {"reached": 1, "of": 2, "interactions": {"mean": 4800, "std": 0, "n": 1},
+                                    "wall_time_s": {"mean": 120.0, "std": 0, "n": 1}}}
+    results = {"paper": {"max": 80, "deterministic": {"gail": 80.0}, "stochastic": {"gail": None},
+                         "wall_clock": {"gail": "~3 h"}}, "summary": {"gail": summary}, "interactions": 9600}
+    row = main_table(results)[2]
+    assert row == (f"| GAIL | 80.0 | {ms(p['paper_score'])} | n/r | – | 1/2: 4800 ± 0 interactions, 2.0 min | ~3 h |")
+    assert re.search(r"\| GAIL \| deterministic \| 58\.3 ± 31\.2 \| 0\.69 ± 0\.24 \|", leaderboard_table(results)[2])
+    assert generalisation_table(results)[2].startswith("| GAIL | 46.7 ± 24.9 | 80.0 |")
