@@ -20,7 +20,7 @@ from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint, settings
 from mjdrive.agents.device import resolve_device
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.dataset import DemoDataset
-from mjdrive.viz import save_figure
+from mjdrive.viz import save_figure, styled_axes
 
 
 @dataclasses.dataclass
@@ -191,13 +191,13 @@ def train_bc(config: BCConfig, progress: bool = True) -> dict:
         write_log(out / "log.jsonl", log)
         bar.set_postfix(train=f"{entry['train_loss']:.3f}", val=f"{val_loss:.3f}", sps=f"{entry['samples_per_s']:.0f}")
     bar.close()
-    plot_losses(log, out / "loss.png")
+    plot_losses(log, out / "loss.png", task=ds.task)
     return {"best": str(out / "best.pt"), "best_val_loss": best_val, "epochs": len(log),
             "samples_per_s": float(np.mean([e["samples_per_s"] for e in log])) if log else 0.0,
             "log": str(out / "log.jsonl"), "curve": str(out / "loss.png")}
 
 
-def plot_losses(log: list[dict], path) -> None:
+def plot_losses(log: list[dict], path, task: str | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -211,9 +211,6 @@ def plot_losses(log: list[dict], path) -> None:
     ax.plot(ep, [e["train_loss"] - floor for e in log], label="train")
     ax.plot(ep, [e["val_loss"] - floor for e in log], label="validation")
     ax.set_yscale("log")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("-log pi(a|s) above its floor")
-    ax.set_title("behaviour cloning")
-    ax.legend()
+    styled_axes(ax, "loss", "epoch", "-log π(a|s) above its floor (nats)", task=task, agent="BC")
     fig.tight_layout()
     save_figure(fig, path)

@@ -90,8 +90,9 @@ def cmd_evaluate(args) -> int:
         if logger is not None:
             logger.log_error_map()
             logger.close()
-    png = error_map_png(_network("town01"), results["episodes"], out / "error_map.png",
-                        title=f"{results['agent']}: trajectories (yellow) and infractions (red)")
+    png = error_map_png(_network("town01"), [dict(e, agent=results["agent"]) for e in results["episodes"]],
+                        out / "error_map.png", title="trajectories and infractions",
+                        task=", ".join(results["tasks"]))
     print(format_table(results))
     _wrote(results_path, png, *([args.rrd] if args.rrd else []))
     return 0

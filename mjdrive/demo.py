@@ -73,7 +73,7 @@ def run_demo(out="out/demo", episodes: int = 10, eval_episodes: int = 10, epochs
     atomic.write_text(out / "results.md", table + "\n")
     episodes_all = [dict(e, agent=r["agent"]) for r in runs for e in r["episodes"]]
     error_map_png(_network("town01"), episodes_all, out / "trajectories.png",
-                  title="short_route: expert and BC trajectories (yellow), infractions (red)")
+                  title="expert and BC trajectories", task="short_route")
     for r in runs:
         print(format_table(r))
     print()

@@ -191,7 +191,7 @@ def run_episode(env, agent, logger=None, episode_name: str = "", where: str = ""
         agent.bind_env(env, seed=seed)
     _call(agent, "reset", where)
     if logger is not None:
-        logger.begin_episode(episode_name, env)
+        logger.begin_episode(episode_name, env, agent=getattr(logger, "episode_prefix", None) or agent_name(agent))
     n = env.action_spec().shape[0]
     step = 0
     while not ts.last():

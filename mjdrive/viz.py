@@ -3,9 +3,11 @@
 Rerun layout (one explicit RecordingStream): the town as static geometry under `world/town`
 (road surfaces, lane markings, buildings), each episode under `world/<episode>` (route dense
 and sparse points with commands, the car pose per step, its trajectory in yellow, infractions as
-red labelled points), the three camera images under `cameras/<view>` and scalars under
-`plots/<name>`. Timelines: `step` (sequence) and `sim_time` (seconds). A default blueprint shows
-the 3-D view above the three cameras in a row and the plots.
+red labelled points; the planned centreline and sparse points), the three camera images
+under `cameras/<agent>_<W>x<H>/<view>` and scalars under `plots/<agent>/<name>`. Each agent
+has its own colour. Timelines: `step` (sequence) and `sim_time` (seconds). The default
+blueprint frames the routes driven in the 3-D view, the plots beside it, and one tab of three
+camera views per agent and image size.
 """
 
 from __future__ import annotations
@@ -21,22 +23,43 @@ RED = (230, 30, 30)
 VIEWS = ("left", "center", "right")
 
 
-def _blueprint():
+def _blueprint(camera_groups=(), bounds=None, agents=()):
+    """The default layout: the 3-D view framing the routes driven (eye south of and above their
+    bounding box, looking at its centre; the town stays around as context), the signals beside
+    it, and one tab per camera group (agent and image size) with its three views in a row."""
     import rerun.blueprint as rrb
 
-    return rrb.Blueprint(
-        rrb.Vertical(
-            rrb.Horizontal(rrb.Spatial3DView(origin="world", name="town"),
-                           rrb.TimeSeriesView(origin="plots", name="signals"), column_shares=[3, 2]),
-            rrb.Horizontal(*[rrb.Spatial2DView(origin=f"cameras/{v}", name=v) for v in VIEWS]),
-            row_shares=[3, 1],
-        ),
-        collapse_panels=True,
-    )
+    eye = None
+    if bounds is not None:
+        lo, hi = bounds
+        centre = (lo + hi) / 2
+        d = max(float(np.max(hi - lo)), 40.0)
+        eye = rrb.EyeControls3D(position=[centre[0], centre[1] - 0.9 * d, 0.9 * d],
+                                look_target=[centre[0], centre[1], 0.0], eye_up=[0, 0, 1])
+    top = rrb.Horizontal(rrb.Spatial3DView(origin="world", name="route", eye_controls=eye),
+                         rrb.TimeSeriesView(origin="plots", name="signals"), column_shares=[3, 2])
+    if not camera_groups:
+        return rrb.Blueprint(rrb.Vertical(top), collapse_panels=True)
+    tabs = [rrb.Horizontal(*[rrb.Spatial2DView(origin=f"cameras/{g}/{v}", name=f"{g} {v}") for v in VIEWS],
+                           name=g) for g in camera_groups]
+    return rrb.Blueprint(rrb.Vertical(top, rrb.Tabs(*tabs) if len(tabs) > 1 else tabs[0], row_shares=[3, 1]),
+                         collapse_panels=True)
+
+
+def agent_colour(index: int) -> tuple[int, int, int]:
+    """The rerun colour of the index-th agent of a recording (the same palette as the PNGs)."""
+    h = AGENT_COLOURS[index % len(AGENT_COLOURS)].lstrip("#")
+    return tuple(int(h[i:i + 2], 16) for i in (0, 2, 4))
 
 
 class RerunLogger:
-    """Logs evaluated or replayed episodes into one recording (.rrd file, spawned or connected viewer)."""
+    """Logs evaluated or replayed episodes into one recording (.rrd file, spawned or connected viewer).
+
+    Each agent (the `agent` of `begin`, else `episode_prefix`, else "agent") gets its trajectory
+    colour, and its camera images go to `cameras/<agent>_<W>x<H>/<view>`: rerun's viewer refuses
+    images whose size changes on one entity ("video stream codec details changed"), and agents
+    often see different sizes (the expert 256x144, BC 96x54). The default blueprint is re-sent
+    when a new camera group or route appears."""
 
     def __init__(self, rrd: str | None = None, spawn: bool = False, connect: str | None = None,
                  application_id: str = "mjdrive", image_every: int = 1):
@@ -61,6 +84,18 @@ class RerunLogger:
         self.image_every = image_every
         self._town_logged = False
         self.infractions: list[dict] = []
+        self.agents: list[str] = []
+        self.camera_groups: list[str] = []
+        self._bounds = None  # (lo, hi) of the routes logged, for the 3-D view's framing
+        self.agent = "agent"
+
+    def _update_blueprint(self):
+        self.rec.send_blueprint(_blueprint(self.camera_groups, self._bounds, self.agents))
+
+    def colour_for(self, agent: str) -> tuple[int, int, int]:
+        if agent not in self.agents:
+            self.agents.append(agent)
+        return agent_colour(self.agents.index(agent))
 
     # -- static -------------------------------------------------------------------------------
     def log_town(self, network):
@@ -98,6 +133,14 @@ class RerunLogger:
 
     def log_route(self, prefix: str, route):
         rr, rec = self.rr, self.rec
+        lo, hi = route.dense[:, :2].min(0), route.dense[:, :2].max(0)
+        if self._bounds is not None:
+            lo, hi = np.minimum(lo, self._bounds[0]), np.maximum(hi, self._bounds[1])
+        if self._bounds is None or not (np.array_equal(lo, self._bounds[0]) and np.array_equal(hi, self._bounds[1])):
+            self._bounds = (lo, hi)
+            self._update_blueprint()
+        rec.log(f"{prefix}/route/centreline", rr.LineStrips3D([np.c_[route.dense[:, :2], np.full(route.n_dense, 0.1)]],
+                                                             colors=(40, 40, 40), radii=0.1), static=True)
         dense = np.c_[route.dense, np.full(route.n_dense, 0.1)]
         rec.log(f"{prefix}/route/dense", rr.Points3D(dense, colors=(80, 160, 255), radii=0.15), static=True)
         sparse = np.c_[route.sparse, np.full(len(route.sparse_idx), 0.3)]
@@ -106,10 +149,13 @@ class RerunLogger:
                 static=True)
 
     # -- per episode --------------------------------------------------------------------------
-    def begin(self, name: str, network, route=None):
-        """Start an episode's entities: the town (once), its route and the car's box."""
+    def begin(self, name: str, network, route=None, agent: str | None = None):
+        """Start an episode's entities: the town (once), its route and the car's box. `agent`
+        (default: `episode_prefix` if set) picks the colour and the camera entities."""
         self.prefix = f"world/{name}"
         self.name = name
+        self.agent = str(agent or getattr(self, "episode_prefix", "") or "agent")
+        self._colour = self.colour_for(self.agent)
         self.log_town(network)
         if route is not None:
             self.log_route(self.prefix, route)
@@ -118,9 +164,9 @@ class RerunLogger:
         self._trajectory = []
         self._n_infractions = 0
 
-    def begin_episode(self, name: str, env):
+    def begin_episode(self, name: str, env, agent: str | None = None):
         task = env.task
-        self.begin(name, task.network, task.route)
+        self.begin(name, task.network, task.route, agent=agent)
         self._trajectory = [task.world.position.copy()]
         self._log_pose(task.world.position, task.world.heading, 0, 0.0)
 
@@ -140,15 +186,21 @@ class RerunLogger:
         if step % 10 == 0:
             self._log_trajectory()
         if cameras is not None and step % self.image_every == 0:
+            h, w = np.asarray(cameras[0]).shape[:2]
+            group = f"{self.agent}_{w}x{h}"
+            if group not in self.camera_groups:
+                self.camera_groups.append(group)
+                self._update_blueprint()
             for v, img in zip(VIEWS, cameras):
-                rec.log(f"cameras/{v}", rr.Image(img).compress(jpeg_quality=85))
+                rec.log(f"cameras/{group}/{v}", rr.Image(img).compress(jpeg_quality=85))
         for k, v in (scalars or {}).items():
-            rec.log(f"plots/{k}", rr.Scalars([float(v)]))
+            rec.log(f"plots/{self.agent}/{k}", rr.Scalars([float(v)]))
 
     def _log_trajectory(self):
         pts = np.array(self._trajectory)
         pts = np.c_[pts[:, :2], np.full(len(pts), 0.2)]
-        self.rec.log(f"{self.prefix}/trajectory", self.rr.LineStrips3D([pts], colors=YELLOW, radii=0.25))
+        self.rec.log(f"{self.prefix}/trajectory", self.rr.LineStrips3D([pts], colors=getattr(self, "_colour", YELLOW),
+                                                                      radii=0.25))
 
     def log_infractions(self, infractions):
         for inf in infractions[self._n_infractions:]:
@@ -185,30 +237,136 @@ class RerunLogger:
             self._rrd_partial = None
 
 
-def error_map_png(network, episodes: list[dict], path, title: str = "") -> Path:
-    """The town map with every driven trajectory (yellow) and every infraction (red)."""
+# one colour per agent (matplotlib's tab10 without its red, which marks infractions)
+AGENT_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf"]
+ROUTE_COLOUR = "black"
+
+
+def styled_axes(ax, title: str, xlabel: str, ylabel: str, *, task: str | None = None, agent: str | None = None,
+                legend: bool = True):
+    """mjdrive's one plotting style, for maps, loss curves and learning curves alike.
+
+    The title reads "TITLE — task, agent" (either left out when None), axis labels carry their
+    units ("interactions", "x (m, east)"), a light grid, and a legend when anything is labelled.
+    Returns `ax`."""
+    context = ", ".join(str(x) for x in (task, agent) if x)
+    ax.set_title(f"{title} — {context}" if context else title, fontsize=11)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, color="0.85", lw=0.6, zorder=0)
+    ax.set_axisbelow(True)
+    if legend and ax.get_legend_handles_labels()[1]:
+        ax.legend(fontsize=8, framealpha=0.85, loc="best")
+    return ax
+
+
+def _routes_of(network, episodes, route, routes) -> list:
+    """The planned routes to draw: those given, else the paper routes the episodes name."""
+    if route is not None:
+        routes = [route, *(routes or [])]
+    if routes is not None:
+        return list(routes)
+    from mjdrive.route import ROUTES
+
+    names = sorted({e.get("route") for e in episodes if e.get("route") in ROUTES})
+    return [ROUTES[n](network) for n in names]
+
+
+def _draw_roads(ax, network):
+    """Road surfaces as rectangles in metres (a line width in points would not zoom)."""
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Rectangle
+
+    w = network.spec.road_half_width
+    boxes = []
+    for a, b in network.edges:
+        pa, pb = network.node_position(a), network.node_position(b)
+        lo, hi = np.minimum(pa, pb) - w, np.maximum(pa, pb) + w  # the town's roads are axis-aligned
+        boxes.append(Rectangle(lo[:2], *(hi - lo)[:2]))
+    ax.add_collection(PatchCollection(boxes, facecolor="0.82", edgecolor="none", zorder=1))
+
+
+def error_map_png(network, episodes: list[dict], path, title: str = "", *, route=None, routes=None,
+                  margin: float = 30.0, inset: bool = True, task: str | None = None) -> Path:
+    """The driven trajectories over the planned route, zoomed to where the cars went.
+
+    `episodes` are results.json episode records (`trajectory`, `infractions`, `route`); an
+    "agent" key (any label: "expert", "bc", "update 5") gives each agent its colour and legend
+    entry, and episodes without one share a colour. The planned centreline (dashed) and sparse
+    points with their commands come from `route` / `routes` (Route objects), or else from the
+    paper route each episode names. Infractions are red crosses labelled with their kind. The view
+    spans the trajectories and routes plus `margin` metres; `inset` adds the whole town with
+    that view outlined."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
-    s = network.spec
-    for a, b in network.edges:
-        pa, pb = network.node_position(a), network.node_position(b)
-        ax.plot([pa[0], pb[0]], [pa[1], pb[1]], color="0.35", lw=s.road_half_width * 0.9, solid_capstyle="butt",
-                zorder=1)
+    from mjdrive.route import RoadOption
+
+    routes = _routes_of(network, episodes, route, routes)
+    agents = list(dict.fromkeys(str(e["agent"]) if e.get("agent") is not None else None for e in episodes))
+    colour = {a: AGENT_COLOURS[i % len(AGENT_COLOURS)] for i, a in enumerate(agents)}
+    points = [np.asarray(e["trajectory"], dtype=float)[:, :2] for e in episodes if len(e.get("trajectory", []))]
+    points += [r.dense[:, :2] for r in routes]
+    points += [np.array([i["position"][:2] for i in e.get("infractions", [])]) for e in episodes
+               if e.get("infractions")]
+    if points:
+        allp = np.concatenate(points)
+        lo, hi = allp.min(0) - margin, allp.max(0) + margin
+    else:  # nothing driven: the whole town
+        nodes = np.array([network.node_position(n) for e in network.edges for n in e])
+        lo, hi = nodes.min(0) - margin, nodes.max(0) + margin
+    span = hi - lo
+    fig, ax = plt.subplots(figsize=(8, 8 * min(1.6, max(0.6, span[1] / max(span[0], 1e-6)))), dpi=110)
+    _draw_roads(ax, network)
+    for r in routes:
+        ax.plot(r.dense[:, 0], r.dense[:, 1], ls="--", color=ROUTE_COLOUR, lw=1.2, zorder=2,
+                label="planned route" if r is routes[0] else None)
+        ax.plot(r.sparse[:, 0], r.sparse[:, 1], "o", color=ROUTE_COLOUR, ms=5, mfc="white", zorder=5,
+                label="sparse points" if r is routes[0] else None)
+        for (x, y), i in zip(r.sparse, r.sparse_idx):
+            ax.annotate(RoadOption(int(r.commands[i])).name, (x, y), textcoords="offset points", xytext=(5, 5),
+                        fontsize=7, color=ROUTE_COLOUR, zorder=5)
+    labelled = set()
     for e in episodes:
-        traj = np.asarray(e.get("trajectory", []))
+        traj = np.asarray(e.get("trajectory", []), dtype=float)
+        a = str(e["agent"]) if e.get("agent") is not None else None
         if len(traj):
-            ax.plot(traj[:, 0], traj[:, 1], color="gold", lw=1.6, zorder=2)
+            ax.plot(traj[:, 0], traj[:, 1], color=colour[a], lw=1.6, alpha=0.8, zorder=3,
+                    label=(a or "trajectories") if a not in labelled else None)
+            labelled.add(a)
+    seen_labels = set()
+    n_inf = 0
+    for e in episodes:
         for inf in e.get("infractions", []):
-            ax.plot(*inf["position"], marker="x", color="red", ms=9, mew=2.5, zorder=3)
-    n_inf = sum(len(e.get("infractions", [])) for e in episodes)
-    ax.set_title(title or f"{len(episodes)} episodes, {n_inf} infractions (red)")
+            n_inf += 1
+            x, y = inf["position"][:2]
+            ax.plot(x, y, marker="x", color="red", ms=9, mew=2.5, zorder=6,
+                    label="infraction" if n_inf == 1 else None)
+            key = (inf["kind"], round(x / 5), round(y / 5))  # one label per kind and 5 m cell
+            if key not in seen_labels:
+                seen_labels.add(key)
+                ax.annotate(inf["kind"], (x, y), textcoords="offset points", xytext=(6, -10), fontsize=8,
+                            color="red", zorder=7)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
-    ax.set_xlabel("x (m, east)")
-    ax.set_ylabel("y (m, north)")
+    styled_axes(ax, title or f"{len(episodes)} episodes, {n_inf} infractions", "x (m, east)", "y (m, north)",
+                task=task, legend=False)
+    ax.legend(fontsize=8, framealpha=0.85, loc="lower left")  # the inset takes the upper right
+    if inset:
+        sub = ax.inset_axes([0.74, 0.74, 0.25, 0.25])
+        _draw_roads(sub, network)
+        sub.autoscale_view()
+        for r in routes:
+            sub.plot(r.dense[:, 0], r.dense[:, 1], color=ROUTE_COLOUR, lw=1.0)
+        sub.add_patch(plt.Rectangle(lo, *(hi - lo), fill=False, ec="red", lw=1.2))
+        sub.set_aspect("equal")
+        sub.set_xticks([])
+        sub.set_yticks([])
+        sub.set_facecolor("white")
+        sub.set_title("town", fontsize=7)
     fig.tight_layout()
     return save_figure(fig, path)
 

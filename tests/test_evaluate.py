@@ -57,7 +57,8 @@ def test_expert_scores_the_short_route_fully_and_writes_results(tmp_path):
         assert rows[f"/world/short_route_{k}/car"] == steps + 2  # static box, start pose, one per step
         assert rows[f"/world/short_route_{k}/route/dense"] == 1
     total_steps = sum(round(e["duration"] / 0.1) for e in results["episodes"])
-    assert rows["/cameras/left"] == rows["/cameras/right"] == rows["/plots/speed"] == total_steps
+    cams = "/cameras/expert_256x144"  # one group per agent and image size
+    assert rows[f"{cams}/left"] == rows[f"{cams}/right"] == rows["/plots/expert/speed"] == total_steps
     assert rows["/world/town/buildings"] == 1
 
 
@@ -111,6 +112,6 @@ def test_view_replays_a_demonstration(tmp_path):
     res = cli("view", str(ds), "--episode", "0", "--rrd", str(tmp_path / "demo.rrd"))
     assert res.returncode == 0, res.stderr[-2000:]
     rows = rrd_rows(tmp_path / "demo.rrd")
-    assert rows["/cameras/center"] == summary["samples"]
+    assert rows["/cameras/agent_64x36/center"] == summary["samples"]
     assert rows["/world/demo_0/car"] == summary["samples"] + 1
     assert cli("view", str(ds), "--episode", "5", "--rrd", str(tmp_path / "x.rrd")).returncode == 2
