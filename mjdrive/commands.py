@@ -47,6 +47,9 @@ def add_subcommands(sub) -> None:
     add_more_subcommands(sub)
     add_train_subcommands(sub)
     add_demo_subcommand(sub)
+    from mjdrive.export import add_export_subcommand  # `mjdrive export --minari NAME`
+
+    add_export_subcommand(sub)
 
 
 def _logger(args):
