@@ -69,7 +69,10 @@ def cmd_tasks(args) -> int:
     import mjdrive.tasks
     from mjdrive.gym import IDS
 
-    print(json.dumps({"dm_control": list(mjdrive.tasks.ALL_TASKS), "gymnasium": list(IDS)}, indent=2))
+    suite = mjdrive.tasks.SUITE
+    print(json.dumps({"dm_control": [list(pair) for pair in mjdrive.tasks.ALL_TASKS],
+                      "tags": {tag: list(suite.tagged(tag)) for tag in ("paper", "generalisation")},
+                      "gymnasium": list(IDS)}, indent=2))
     return 0
 
 

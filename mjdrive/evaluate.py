@@ -218,11 +218,11 @@ def check_tasks(tasks) -> list[str]:
         tasks = [tasks]
     tasks = list(tasks)
     if not tasks:
-        raise ValueError("no task given; valid tasks: " + ", ".join(mjdrive.tasks.ALL_TASKS))
-    unknown = [t for t in tasks if t not in mjdrive.tasks.ALL_TASKS]
+        raise ValueError("no task given; valid tasks: " + ", ".join(mjdrive.tasks.TASK_NAMES))
+    unknown = [t for t in tasks if t not in mjdrive.tasks.TASK_NAMES]
     if unknown:
         raise ValueError(f"unknown task(s) {', '.join(map(repr, unknown))}; valid tasks: "
-                         f"{', '.join(mjdrive.tasks.ALL_TASKS)}")
+                         f"{', '.join(mjdrive.tasks.TASK_NAMES)}")
     if len(set(tasks)) != len(tasks):
         raise ValueError(f"task list {tasks} names a task twice; name each once")
     return tasks

@@ -13,8 +13,15 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-IDS = {"mjdrive/ShortRoute-v0": "short_route", "mjdrive/LongRoute-v0": "long_route",
-       "mjdrive/RandomRoute-v0": "random_route"}
+from mjdrive.tasks import TASK_NAMES
+
+
+def gym_id(task: str, version: int = 0) -> str:
+    """The gymnasium id of a registered task: short_route -> mjdrive/ShortRoute-v0."""
+    return f"mjdrive/{''.join(part.capitalize() for part in task.split('_'))}-v{version}"
+
+
+IDS = {gym_id(task): task for task in TASK_NAMES}  # from the one registry, not a second list
 
 
 def _space(spec):
@@ -56,7 +63,7 @@ class MjDriveEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options=None):
         super().reset(seed=seed)
         if seed is not None:  # reseeds the task's start and route draws
-            self.dm_env.task._random = np.random.RandomState(seed)
+            self.dm_env.task.reseed(seed)
         obs = self._obs(self.dm_env.reset())
         self._needs_reset = False
         return obs, self._info()

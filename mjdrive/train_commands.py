@@ -84,8 +84,8 @@ def cmd_train_rl(args) -> int:
 
     cls = _configs()[args.algorithm]
     config = cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
-    if config.task not in mjdrive.tasks.ALL_TASKS:
-        raise ValueError(f"unknown task {config.task!r}; valid tasks: {', '.join(mjdrive.tasks.ALL_TASKS)}")
+    if config.task not in mjdrive.tasks.TASK_NAMES:
+        raise ValueError(f"unknown task {config.task!r}; valid tasks: {', '.join(mjdrive.tasks.TASK_NAMES)}")
     config.resolved()  # every number checked before the first actor starts
     atomic.check_output_dir(config.out)
     summary = train(config)

@@ -76,9 +76,13 @@ def build_world_xml(spec: TownSpec, cameras: CameraConfig = CameraConfig(),
 
 
 @functools.lru_cache(maxsize=8)
-def _cached_xml(spec: TownSpec, cameras: CameraConfig, quality: RenderQuality, name: str,
-                visuals: bool = True) -> str:
+def world_xml(spec: TownSpec, cameras: CameraConfig, quality: RenderQuality, name: str,
+              visuals: bool = True) -> str:
+    """build_world_xml, built once per process for each set of arguments."""
     return build_world_xml(spec, cameras, quality, name, visuals)
+
+
+_cached_xml = world_xml  # the former private name
 
 
 @functools.lru_cache(maxsize=4)
@@ -129,7 +133,7 @@ class World:
 
         name = spec if isinstance(spec, str) else "town"
         spec = get_town(spec) if isinstance(spec, str) else spec
-        model = mujoco.MjModel.from_xml_string(_cached_xml(spec, cameras, quality, name))
+        model = mujoco.MjModel.from_xml_string(world_xml(spec, cameras, quality, name))
         return cls(model, mujoco.MjData(model), RoadNetwork(spec))
 
     # -- state ---------------------------------------------------------------------------------

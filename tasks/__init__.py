@@ -1,111 +1,195 @@
-"""dm_control tasks of mjdrive: one registry, `load(name, seed=...)`.
+"""dm_control tasks of mjdrive: one tagged suite, loaded the way dm_control's suite is.
 
     import mjdrive.tasks
-    env = mjdrive.tasks.load("short_route", seed=0)          # dm_env API
-    env = mjdrive.tasks.load("long_route", cameras=False)     # state only, much faster
-    env = mjdrive.tasks.load("random_route", split="eval")   # held-out random routes
+    env = mjdrive.tasks.load("town01", "short_route")                # dm_control: (domain, task)
+    env = mjdrive.tasks.load("short_route", seed=0)                  # the task alone (domain town01)
+    env = mjdrive.tasks.load("long_route", cameras=False)            # options: TaskConfig's fields
+    env = mjdrive.tasks.load("random_route", config=TaskConfig(split="eval"))
+    mjdrive.tasks.SUITE.tagged("paper")      # {"short_route": factory, "long_route": factory}
+    mjdrive.tasks.ALL_TASKS                  # (("town01", "short_route"), ...)
+    mjdrive.tasks.TASK_NAMES                 # ("short_route", "long_route", "random_route")
+
+A domain is a town; every task of the suite is a route-following task (`route_following`).
+Tags: `paper` (the paper's two routes), `generalisation` (held-out random routes).
+The gymnasium ids (`mjdrive/ShortRoute-v0`, ...) are built from this registry.
+
+Importing this module is cheap: dm_control's rendering and physics load with the first task.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
-import mjdrive  # noqa: F401  (chooses the GL backend before dm_control is imported)
-from mjdrive.infractions import InfractionConfig
-from mjdrive.route import EVAL_SEEDS, EVAL_SEED_START, long_route, random_route, short_route
-from mjdrive.sensors import CameraConfig
-from mjdrive.town import RoadNetwork, get_town
-from mjdrive.world import _cached_xml
-from mjdrive.sensors import RenderQuality
-from mjdrive.tasks.route_following import (END_ON_ANY, END_ON_LEADERBOARD, EVALUATION, TRAINING, RouteEnvironment,
-                                          RouteTask, make_environment)
+from dm_control.utils import containers
 
-TOWN = "town01"
+import mjdrive  # noqa: F401  (chooses the GL backend before dm_control's engine is imported)
+from mjdrive.infractions import InfractionConfig
+from mjdrive.route import EVAL_SEED_START, EVAL_SEEDS, long_route as _long_route, random_route as _random_route
+from mjdrive.route import short_route as _short_route
+from mjdrive.sensors import CameraConfig, RenderQuality
+from mjdrive.town import RoadNetwork, get_town
+from mjdrive.world import world_xml
+
+DOMAIN = "town01"
+DOMAINS = (DOMAIN,)
 # "paper": every infraction ends the episode; "leaderboard": CARLA's rules (see route_following)
-PROTOCOLS = {"paper": END_ON_ANY, "leaderboard": END_ON_LEADERBOARD}
+PROTOCOL_NAMES = ("paper", "leaderboard")
+MODES = ("evaluation", "training")
+SPLITS = ("train", "eval")
+TRAIN_SEED_RANGE = (0, EVAL_SEED_START)
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskConfig:
+    """The options every task takes (`load(name, **fields)` or `load(name, config=TaskConfig(...))`)."""
+
+    cameras: bool | CameraConfig = True
+    """Render the three frontal cameras (True, or a CameraConfig); False: state only (~10x faster)."""
+    camera_size: tuple[int, int] | None = None
+    """(width, height) of each camera image; None: the CameraConfig's (256x144)."""
+    mode: str = "evaluation"
+    """evaluation: every episode from the route start; training: restart at the last infraction
+    (90%) or at a random dense point (10%)."""
+    protocol: str = "paper"
+    """paper: every infraction ends the episode; leaderboard: CARLA's rules, only route deviation,
+    blocking, timeout and divergence end it."""
+    brake: bool = False
+    """A third action, brake in [0, 1]."""
+    infraction_config: InfractionConfig = InfractionConfig()
+    """Thresholds of the infraction monitor (lane invasion, blocking, timeout...)."""
+    quality: RenderQuality = RenderQuality()
+    """Rendering quality (shadows, MSAA); the default is the fast one."""
+    split: str = "train"
+    """random_route only: train draws routes from seeds below 1,000,000; eval cycles through the
+    20 held-out seeds."""
+    route_seed: int | None = None
+    """random_route only: always drive the route of this seed."""
+
+    def __post_init__(self):
+        for name, allowed in (("mode", MODES), ("protocol", PROTOCOL_NAMES), ("split", SPLITS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        if self.camera_size is not None:
+            if len(self.camera_size) != 2:
+                raise ValueError(f"camera_size must be (width, height), got {self.camera_size!r}")
+            object.__setattr__(self, "camera_size", (int(self.camera_size[0]), int(self.camera_size[1])))
+
+    @classmethod
+    def make(cls, config: "TaskConfig | None" = None, **options) -> "TaskConfig":
+        """`config` with `options` replaced; an unknown option is named with the valid ones."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(options) - fields)
+        if unknown:
+            raise TypeError(f"unknown task option(s) {', '.join(unknown)}; TaskConfig's options: "
+                            f"{', '.join(sorted(fields))}")
+        return dataclasses.replace(config or cls(), **options)
+
+    def camera_config(self) -> CameraConfig | None:
+        if self.cameras is False or self.cameras is None:
+            return None
+        config = self.cameras if isinstance(self.cameras, CameraConfig) else CameraConfig()
+        if self.camera_size is not None:
+            config = dataclasses.replace(config, width=self.camera_size[0], height=self.camera_size[1])
+        return config
 
 
 @functools.lru_cache(maxsize=4)
-def _network(town: str) -> RoadNetwork:
+def road_network(town: str = DOMAIN) -> RoadNetwork:
+    """The RoadNetwork of a town, built once per process."""
     return RoadNetwork(get_town(town))
 
 
-def _camera_config(cameras, camera_size) -> CameraConfig | None:
-    if cameras is False or cameras is None:
-        return None
-    config = cameras if isinstance(cameras, CameraConfig) else CameraConfig()
-    if camera_size is not None:
-        w, h = camera_size
-        config = CameraConfig(**{**config.to_dict(), "width": int(w), "height": int(h),
-                                 "yaws_deg": config.yaws_deg, "mount": config.mount})
-    return config
+_network = road_network  # the former private name
 
 
-def _make(route_or_fn, seed=None, cameras=True, camera_size=None, mode=EVALUATION, brake=False,
-          infraction_config: InfractionConfig = InfractionConfig(), quality: RenderQuality = RenderQuality(),
-          town: str = TOWN, protocol: str = "paper"):
-    cam = _camera_config(cameras, camera_size)
-    net = _network(town)
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}")
+def make_task_environment(route_or_fn, seed=None, config: TaskConfig = TaskConfig(), town: str = DOMAIN):
+    """A RouteEnvironment following one route, or a route drawn per episode by route_fn(random_state)."""
+    from mjdrive.tasks.route_following import PROTOCOLS, RouteTask, make_environment
+
+    cam = config.camera_config()
+    net = road_network(town)
     # the tasks step a model without the town's visual meshes; cameras draw the full one
     geometry = cam or CameraConfig()  # the XML depends on camera geometry, not on image size
-    render_xml = _cached_xml(net.spec, geometry, quality, town, True)
-    kwargs = dict(cameras=cam, mode=mode, brake=brake, infraction_config=infraction_config, random=seed,
-                  end_on=PROTOCOLS[protocol], render_xml=render_xml)
+    render_xml = world_xml(net.spec, geometry, config.quality, town, True)
+    kwargs = dict(cameras=cam, mode=config.mode, brake=config.brake, infraction_config=config.infraction_config,
+                  random=seed, end_on=PROTOCOLS[config.protocol], render_xml=render_xml)
     if callable(route_or_fn):
         task = RouteTask(net, route_fn=route_or_fn, **kwargs)
     else:
         task = RouteTask(net, route=route_or_fn, **kwargs)
-    return make_environment(_cached_xml(net.spec, geometry, quality, town, False), task)
+    return make_environment(world_xml(net.spec, geometry, config.quality, town, False), task)
 
 
-def _short(**kwargs):
-    return _make(short_route(_network(kwargs.get("town", TOWN))), **kwargs)
+SUITE = containers.TaggedTasks()
 
 
-def _long(**kwargs):
-    return _make(long_route(_network(kwargs.get("town", TOWN))), **kwargs)
+@SUITE.add("paper")
+def short_route(seed=None, config: TaskConfig | None = None, town: str = DOMAIN, **options):
+    """The paper's short route: the first 100 m of the long route, one right turn, 80 dense points."""
+    return make_task_environment(_short_route(road_network(town)), seed, TaskConfig.make(config, **options), town)
 
 
-TRAIN_SEED_RANGE = (0, EVAL_SEED_START)
+@SUITE.add("paper")
+def long_route(seed=None, config: TaskConfig | None = None, town: str = DOMAIN, **options):
+    """The paper's long route: 2.5 km, four turns (left, left, right, right), 760 dense points."""
+    return make_task_environment(_long_route(road_network(town)), seed, TaskConfig.make(config, **options), town)
 
 
-def _random(split: str = "train", route_seed: int | None = None, **kwargs):
-    """A new random route each episode: training seeds are drawn from [0, 1e6), evaluation
-    uses the held-out EVAL_SEEDS in turn. `route_seed` fixes one route."""
-    if split not in ("train", "eval"):
-        raise ValueError(f"split must be 'train' or 'eval', got {split!r}")
-    net = _network(kwargs.get("town", TOWN))
+@SUITE.add("generalisation")
+def random_route(seed=None, config: TaskConfig | None = None, town: str = DOMAIN, **options):
+    """A new random route (200-800 m, at least one turn) each episode: training seeds are drawn
+    from [0, 1e6) with the task's random state, `split="eval"` cycles through the 20 held-out
+    EVAL_SEEDS; `route_seed` fixes one route."""
+    config = TaskConfig.make(config, **options)
+    net = road_network(town)
     counter = iter(range(10**9))
 
     def route_fn(random_state):
-        if route_seed is not None:
-            seed = route_seed
-        elif split == "train":
-            seed = int(random_state.randint(*TRAIN_SEED_RANGE))
+        if config.route_seed is not None:
+            route = config.route_seed
+        elif config.split == "train":
+            route = int(random_state.randint(*TRAIN_SEED_RANGE))
         else:
-            seed = EVAL_SEEDS[next(counter) % len(EVAL_SEEDS)]
-        return random_route(net, seed)
+            route = EVAL_SEEDS[next(counter) % len(EVAL_SEEDS)]
+        return _random_route(net, route)
 
-    return _make(route_fn, **kwargs)
-
-
-_REGISTRY = {"short_route": _short, "long_route": _long, "random_route": _random}
-ALL_TASKS = tuple(_REGISTRY)
+    return make_task_environment(route_fn, seed, config, town)
 
 
-def load(name: str, seed=None, **kwargs):
-    """A dm_env environment for task `name`. kwargs: cameras (bool or CameraConfig),
-    camera_size (w, h), mode ('evaluation' | 'training'), protocol ('paper': every infraction ends
-    the episode | 'leaderboard': CARLA's, only deviation/blocked/timeout end it), brake,
-    infraction_config, quality;
-    random_route also takes split ('train' | 'eval') and route_seed."""
+TASK_NAMES = tuple(SUITE)
+ALL_TASKS = tuple((DOMAIN, name) for name in TASK_NAMES)
+
+
+def load(domain_or_task: str, task_name: str | None = None, *, seed=None, config: TaskConfig | None = None,
+         task_kwargs: dict | None = None, **options):
+    """A dm_env environment: `load(domain, task)` as dm_control's suite, or `load(task)`.
+
+    seed: the task's random state (training starts, random route draws); config / options /
+    task_kwargs: TaskConfig's fields (see its docstrings)."""
+    if task_name is None:
+        domain, name = DOMAIN, domain_or_task
+    else:
+        domain, name = domain_or_task, task_name
+    if not isinstance(name, str):
+        raise TypeError(f"task_name must be a task name, got {name!r} (the seed is a keyword: seed=...)")
+    if domain not in DOMAINS:
+        raise KeyError(f"unknown domain {domain!r}; domains: {', '.join(DOMAINS)}")
     try:
-        factory = _REGISTRY[name]
+        factory = SUITE[name]
     except KeyError:
-        raise KeyError(f"unknown task {name!r}; valid tasks: {', '.join(ALL_TASKS)}") from None
-    return factory(seed=seed, **kwargs)
+        raise KeyError(f"unknown task {name!r}; valid tasks: {', '.join(TASK_NAMES)}") from None
+    return factory(seed=seed, config=config, town=domain, **{**(task_kwargs or {}), **options})
 
 
-__all__ = ["ALL_TASKS", "EVALUATION", "TRAINING", "RouteEnvironment", "RouteTask", "load"]
+def __getattr__(name):
+    # the dm_control classes, imported on first use so that `import mjdrive` stays light
+    if name in ("EVALUATION", "TRAINING", "RouteEnvironment", "RouteTask", "PROTOCOLS"):
+        from mjdrive.tasks import route_following
+
+        return getattr(route_following, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["ALL_TASKS", "DOMAIN", "SUITE", "TASK_NAMES", "TaskConfig", "load", "long_route", "random_route",
+           "road_network", "short_route"]

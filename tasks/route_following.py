@@ -45,6 +45,7 @@ RESTART_AT_INFRACTION = 0.9  # training mode: chance to restart where the last i
 # the paper score counts points up to the first infraction whatever the protocol).
 END_ON_ANY = KINDS
 END_ON_LEADERBOARD = (ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT, PHYSICS_DIVERGENCE)
+PROTOCOLS = {"paper": END_ON_ANY, "leaderboard": END_ON_LEADERBOARD}
 # Endings imposed by a clock, not by the state: the episode is cut, not finished (discount 1).
 TRUNCATIONS = (AGENT_BLOCKED, ROUTE_TIMEOUT)
 # The per-episode attributes of RouteTask that get_state/set_state carry (everything an episode
@@ -199,6 +200,10 @@ class RouteTask(base.Task):
             self._ended_by = self._ended_by or ending[0]
         self._positions.append(pos)
         self._times.append(t)
+
+    def reseed(self, seed) -> None:
+        """A new random state (training starts, random route draws), as dm_control's `random=`."""
+        self._random = np.random.RandomState(seed)
 
     @property
     def start_index(self) -> int:

@@ -5,7 +5,7 @@ import pytest
 from dm_env import test_utils
 
 import mjdrive.tasks
-from mjdrive.tasks import ALL_TASKS
+from mjdrive.tasks import ALL_TASKS, TASK_NAMES
 
 SMALL = dict(camera_size=(64, 36))
 
@@ -21,7 +21,7 @@ def rollout(env, actions):
     return obs, rewards
 
 
-@pytest.mark.parametrize("name", ALL_TASKS)
+@pytest.mark.parametrize("name", TASK_NAMES)
 def test_specs_match_observations(name):
     env = mjdrive.tasks.load(name, seed=0, **SMALL)
     spec = env.observation_spec()
@@ -35,7 +35,7 @@ def test_specs_match_observations(name):
     assert ts.observation["command"].sum() == 1.0
 
 
-@pytest.mark.parametrize("name", ALL_TASKS)
+@pytest.mark.parametrize("name", TASK_NAMES)
 def test_same_seed_same_actions_same_observations(name):
     actions = np.random.default_rng(1).uniform([-0.3, 0.2], [0.3, 0.8], (25, 2))
     a_obs, a_rew = rollout(mjdrive.tasks.load(name, seed=3, **SMALL), actions)
@@ -46,7 +46,7 @@ def test_same_seed_same_actions_same_observations(name):
             np.testing.assert_array_equal(x[k], y[k])
 
 
-@pytest.mark.parametrize("name", ALL_TASKS)
+@pytest.mark.parametrize("name", TASK_NAMES)
 def test_seeds_change_the_training_start(name):
     starts = set()
     for seed in range(4):
@@ -56,7 +56,7 @@ def test_seeds_change_the_training_start(name):
     assert len(starts) > 1
 
 
-@pytest.mark.parametrize("name", ALL_TASKS)
+@pytest.mark.parametrize("name", TASK_NAMES)
 def test_bad_actions_raise_clear_errors(name):
     env = mjdrive.tasks.load(name, seed=0, cameras=False)
     env.reset()
@@ -71,7 +71,7 @@ def test_wrong_task_name_lists_the_valid_ones():
         mjdrive.tasks.load("shortroute")
 
 
-@pytest.mark.parametrize("name", ALL_TASKS)
+@pytest.mark.parametrize("name", TASK_NAMES)
 def test_long_random_driving_never_crashes(name):
     env = mjdrive.tasks.load(name, seed=0, cameras=False, mode="training")
     rng = np.random.default_rng(0)
@@ -114,26 +114,50 @@ def test_training_restarts_where_the_infraction_happened():
     assert restarts_near >= failures // 2  # 90% chance each
 
 
-class ShortRouteDmEnvTest(test_utils.EnvironmentTestMixin):
-    def make_object_under_test(self):
-        return mjdrive.tasks.load("short_route", seed=0, **SMALL)
-
-
-class LongRouteDmEnvTest(test_utils.EnvironmentTestMixin):
-    def make_object_under_test(self):
-        return mjdrive.tasks.load("long_route", seed=0, **SMALL)
-
-
-class RandomRouteDmEnvTest(test_utils.EnvironmentTestMixin):
-    def make_object_under_test(self):
-        return mjdrive.tasks.load("random_route", seed=0, **SMALL)
-
-
-# pytest collects the absltest-style classes through unittest
+# dm_env's own conformance suite, one test class per registered task (generated, not listed)
 import unittest  # noqa: E402
 
-for _cls in (ShortRouteDmEnvTest, LongRouteDmEnvTest, RandomRouteDmEnvTest):
-    globals()[_cls.__name__] = type(_cls.__name__, (_cls, unittest.TestCase), {})
+
+def _dm_env_test(domain: str, task: str) -> type:
+    def make_object_under_test(self):
+        return mjdrive.tasks.load(domain, task, seed=0, **SMALL)
+
+    name = "".join(part.capitalize() for part in task.split("_")) + "DmEnvTest"
+    return type(name, (test_utils.EnvironmentTestMixin, unittest.TestCase),
+                {"make_object_under_test": make_object_under_test})
+
+
+for _domain, _task in ALL_TASKS:
+    _cls = _dm_env_test(_domain, _task)
+    globals()[_cls.__name__] = _cls
+
+
+def test_the_suite_is_tagged_and_loads_as_dm_control_does():
+    assert set(mjdrive.tasks.SUITE.tagged("paper")) == {"short_route", "long_route"}
+    assert set(mjdrive.tasks.SUITE.tagged("generalisation")) == {"random_route"}
+    assert ALL_TASKS == tuple(("town01", t) for t in TASK_NAMES)
+    a = mjdrive.tasks.load("town01", "short_route", seed=0, cameras=False)
+    b = mjdrive.tasks.load("short_route", seed=0, config=mjdrive.tasks.TaskConfig(cameras=False))
+    c = mjdrive.tasks.short_route(seed=0, cameras=False)
+    assert a.task.route.name == b.task.route.name == c.task.route.name
+    for env in (a, b, c):
+        assert "cameras" not in env.reset().observation
+    with pytest.raises(KeyError, match="domains: town01"):
+        mjdrive.tasks.load("town09", "short_route")
+    with pytest.raises(TypeError, match="TaskConfig's options"):
+        mjdrive.tasks.load("short_route", camera_sise=(64, 36))
+    with pytest.raises(TypeError, match="seed is a keyword"):
+        mjdrive.tasks.load("short_route", 3)
+    with pytest.raises(ValueError, match="protocol must be one of"):
+        mjdrive.tasks.TaskConfig(protocol="carla")
+
+
+def test_gymnasium_ids_come_from_the_registry():
+    from mjdrive.gym import IDS
+
+    assert IDS == {"mjdrive/ShortRoute-v0": "short_route", "mjdrive/LongRoute-v0": "long_route",
+                   "mjdrive/RandomRoute-v0": "random_route"}
+    assert sorted(IDS.values()) == sorted(TASK_NAMES)
 
 
 def test_physics_divergence_ends_the_episode_with_a_reason():
@@ -153,7 +177,7 @@ def _same(a, b):
                for x, y in zip(a, b))
 
 
-@pytest.mark.parametrize("name", ALL_TASKS)
+@pytest.mark.parametrize("name", TASK_NAMES)
 @pytest.mark.parametrize("cameras", [False, True])
 def test_a_snapshot_restores_the_episode_bit_for_bit(name, cameras):
     """get_state in one env, set_state in another (other seed): the same actions then give the
