@@ -16,40 +16,16 @@ import torch
 from tqdm import tqdm
 
 from mjdrive import atomic
+from mjdrive.agents.bc_config import PRESETS, BCConfig, check_config  # noqa: F401  (re-exported)
 from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint, settings_difference, write_log
 from mjdrive.agents.device import resolve_device
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.dataset import DemoDataset
 from mjdrive.viz import save_figure, styled_axes
+from mjdrive.errors import MjdriveError, UsageError
 
 
-@dataclasses.dataclass
-class BCConfig:
-    dataset: str = ""
-    """Path of the demonstration dataset (mjdrive record)."""
-    out: str = "runs/bc"
-    """Folder for checkpoints (best.pt, last.pt), the JSONL log and the loss curve."""
-    epochs: int = 30
-    """Passes over the training episodes."""
-    batch_size: int = 128
-    """Samples per gradient step."""
-    lr: float = 3e-4
-    """Adam learning rate (the issue's BC value; the paper's PPO used 1e-4)."""
-    val_fraction: float = 0.3
-    """Share of episodes held out for validation (split by episode, 70 / 30)."""
-    hidden: int = 512
-    """Width of the hidden FC layer."""
-    log_std: tuple[float, float] = (-2.0, -3.2)
-    """Fixed log-std of the Gaussian policy: steer, throttle (the paper's values)."""
-    seed: int = 0
-    """Seed of the split, the shuffling and the initial weights."""
-    device: str = "cpu"
-    """Torch device ("cpu", "cuda")."""
-    max_samples_per_epoch: int = 0
-    """If > 0, cap the training samples seen per epoch (quick runs)."""
-
-
-class TrainingDiverged(RuntimeError):
+class TrainingDiverged(MjdriveError, RuntimeError):
     """The loss became NaN or infinite; the checkpoints on disk are from before it did."""
 
 
@@ -58,38 +34,9 @@ class TrainingDiverged(RuntimeError):
 RESUME_SAME = ("batch_size", "lr", "val_fraction", "hidden", "log_std", "seed", "max_samples_per_epoch")
 
 
-def check_config(config: "BCConfig") -> None:
-    """Every number checked before any work: a bad one is refused, not trained on."""
-    def bad(name, must):
-        raise ValueError(f"BC {name}={getattr(config, name)!r}: must be {must}")
-
-    for name in ("epochs", "batch_size", "hidden"):
-        v = getattr(config, name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            bad(name, "a whole number of at least 1")
-    if isinstance(config.max_samples_per_epoch, bool) or not isinstance(config.max_samples_per_epoch, int) \
-            or config.max_samples_per_epoch < 0:
-        bad("max_samples_per_epoch", "a whole number >= 0")
-    if not (isinstance(config.lr, (int, float)) and math.isfinite(config.lr) and config.lr > 0):
-        bad("lr", "a finite number > 0")
-    if not (isinstance(config.val_fraction, (int, float)) and 0.0 <= config.val_fraction < 1.0):
-        bad("val_fraction", "in [0, 1)")
-    if len(config.log_std) != 2 or not all(math.isfinite(float(x)) for x in config.log_std):
-        bad("log_std", "two finite numbers (steer, throttle)")
-
-
-PRESETS = {
-    # the paper's input size: 256x144 cameras
-    "paper": dict(camera_size=(256, 144), record_noise=0.2, epochs=30),
-    # small cameras (96x54: the smallest with room for a 4x1 map after 4 stride-2 convolutions
-    # at this aspect) so BC trains in minutes on a 2-core CPU
-    "fast": dict(camera_size=(96, 54), record_noise=0.2, epochs=40),
-}
-
-
 def _camera_dict(ds: DemoDataset) -> dict:
     if ds.camera_config is None:
-        raise ValueError(f"{ds.path} has no camera images; record it with cameras to train BC")
+        raise UsageError(f"{ds.path} has no camera images; record it with cameras to train BC")
     return ds.camera_config
 
 
@@ -98,15 +45,15 @@ def _check_resume(ck: dict, config: BCConfig, ds: DemoDataset, last: Path) -> No
     fp = ck.get("dataset_fingerprint")
     if fp is None:  # a checkpoint from before fingerprints: the path is all there is
         if Path(had["dataset"]).resolve() != Path(config.dataset).resolve():
-            raise ValueError(f"{last} was trained on {had['dataset']}, not {config.dataset}; "
+            raise UsageError(f"{last} was trained on {had['dataset']}, not {config.dataset}; "
                              "use another --out or delete it")
     elif fp != ds.fingerprint:
-        raise ValueError(f"{last} was trained on another dataset (fingerprint {fp}) than {config.dataset} "
+        raise UsageError(f"{last} was trained on another dataset (fingerprint {fp}) than {config.dataset} "
                          f"({ds.fingerprint}): the file at that path has other content now; use another "
                          f"--out, or delete {last.parent} to start over")
     diff = settings_difference(had, dataclasses.asdict(config), RESUME_SAME)
     if diff:
-        raise ValueError(f"cannot resume {last} with other settings ({'; '.join(diff)}); rerun with the "
+        raise UsageError(f"cannot resume {last} with other settings ({'; '.join(diff)}); rerun with the "
                          f"checkpoint's values, or use another --out to train with the new ones")
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 
 from mjdrive.agents.gail import GAILConfig
+from mjdrive.errors import UsageError
 
 
 @dataclasses.dataclass
@@ -31,11 +32,11 @@ class BCGAILConfig(GAILConfig):
     def validate(self):
         super().validate()
         if not 0 <= self.alpha <= 1:
-            raise ValueError(f"alpha must be in [0, 1], got {self.alpha}")
+            raise UsageError(f"alpha must be in [0, 1], got {self.alpha}")
         if not 0 < self.alpha_decay <= 1:
-            raise ValueError(f"alpha_decay must be in (0, 1], got {self.alpha_decay}")
+            raise UsageError(f"alpha_decay must be in (0, 1], got {self.alpha_decay}")
         if self.alpha_half_life < 0 or self.bc_batch < 0:
-            raise ValueError("alpha_half_life and bc_batch must be >= 0")
+            raise UsageError("alpha_half_life and bc_batch must be >= 0")
 
     def resolved(self):
         out = super().resolved()

@@ -16,6 +16,7 @@ import torch
 
 import mjdrive
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
+from mjdrive.errors import MissingFileError, UsageError
 
 FORMAT, VERSION = "mjdrive-agent", 1
 
@@ -48,16 +49,16 @@ def write_log(path, log: list[dict]) -> None:
 def load_checkpoint(path, device="cpu") -> dict:
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"no checkpoint at {path}")
+        raise MissingFileError(f"no checkpoint at {path}")
     try:
         data = torch.load(path, map_location=device, weights_only=False)
     except Exception as exc:
-        raise ValueError(f"{path} is not a readable checkpoint ({type(exc).__name__}: {exc}); "
+        raise UsageError(f"{path} is not a readable checkpoint ({type(exc).__name__}: {exc}); "
                          "train again or pick another file") from exc
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise ValueError(f"{path} is not an mjdrive agent checkpoint")
+        raise UsageError(f"{path} is not an mjdrive agent checkpoint")
     if data.get("version") != VERSION:
-        raise ValueError(f"{path} has checkpoint version {data.get('version')}, this mjdrive reads {VERSION}")
+        raise UsageError(f"{path} has checkpoint version {data.get('version')}, this mjdrive reads {VERSION}")
     return data
 
 

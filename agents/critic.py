@@ -19,6 +19,7 @@ import torch.nn.functional as F
 
 from mjdrive.agents.gail import REWARD_KINDS
 from mjdrive.agents.networks import Discriminator, to_tensors
+from mjdrive.errors import UsageError
 
 REWARDS = {
     "softplus": F.softplus,  # -log(1 - sigmoid(D)) = log(1 + e^D)
@@ -56,7 +57,7 @@ class Critic:
     def __init__(self, height, width, hidden: int, lr: float, betas, gp_weight: float, reward: str,
                  device="cpu"):
         if reward not in REWARDS:
-            raise ValueError(f"critic reward must be one of {', '.join(REWARDS)}, got {reward!r}")
+            raise UsageError(f"critic reward must be one of {', '.join(REWARDS)}, got {reward!r}")
         self.net = Discriminator(height, width, hidden).to(device)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=lr, betas=tuple(betas))
         self.gp_weight, self.reward_kind, self.device = gp_weight, reward, device

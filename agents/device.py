@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+from mjdrive.errors import UsageError
 
 
 def resolve_device(name: str) -> str:
@@ -11,22 +12,22 @@ def resolve_device(name: str) -> str:
     try:
         device = torch.device(str(name))
     except (RuntimeError, ValueError):
-        raise ValueError(f"--device {name!r} is not a torch device; use cpu, cuda or cuda:N") from None
+        raise UsageError(f"--device {name!r} is not a torch device; use cpu, cuda or cuda:N") from None
     if device.type == "cpu":
         return str(device)
     if device.type == "cuda":
         if not torch.cuda.is_available():
             why = ("this torch was built without CUDA" if torch.version.cuda is None
                    else "no NVIDIA driver or GPU is visible")
-            raise ValueError(f"--device {name}: no CUDA device is available ({why}, torch {torch.__version__}); "
+            raise UsageError(f"--device {name}: no CUDA device is available ({why}, torch {torch.__version__}); "
                              f"use --device cpu")
         count = torch.cuda.device_count()
         if device.index is not None and device.index >= count:
-            raise ValueError(f"--device {name}: there is no CUDA device {device.index} (this machine has "
+            raise UsageError(f"--device {name}: there is no CUDA device {device.index} (this machine has "
                              f"{count}: cuda:0..cuda:{count - 1}); use --device cuda:0")
         return str(device)
     if device.type == "mps":
         if not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
-            raise ValueError(f"--device {name}: no Apple MPS device is available; use --device cpu")
+            raise UsageError(f"--device {name}: no Apple MPS device is available; use --device cpu")
         return str(device)
-    raise ValueError(f"--device {name}: device type {device.type!r} is not supported; use cpu or cuda")
+    raise UsageError(f"--device {name}: device type {device.type!r} is not supported; use cpu or cuda")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 
 from mjdrive.agents.ppo import PPOConfig
+from mjdrive.errors import UsageError
 
 REWARD_KINDS = ("softplus", "linear", "sigmoid")
 
@@ -41,11 +42,11 @@ class GAILConfig(PPOConfig):
     def validate(self):
         super().validate()
         if not self.dataset:
-            raise ValueError(f"{self.algorithm} needs --dataset: demonstrations recorded with `mjdrive record`")
+            raise UsageError(f"{self.algorithm} needs --dataset: demonstrations recorded with `mjdrive record`")
         if self.reward not in REWARD_KINDS:
-            raise ValueError(f"reward must be one of {', '.join(REWARD_KINDS)}, got {self.reward!r}")
+            raise UsageError(f"reward must be one of {', '.join(REWARD_KINDS)}, got {self.reward!r}")
         if self.critic_updates < 0 or self.critic_batch < 0 or not self.critic_lr > 0 or self.gp_weight < 0:
-            raise ValueError("critic_updates, critic_batch and gp_weight must be >= 0 and critic_lr > 0")
+            raise UsageError("critic_updates, critic_batch and gp_weight must be >= 0 and critic_lr > 0")
 
     def resolved(self):
         out = super().resolved()

@@ -17,6 +17,7 @@ import math
 
 import torch
 from torch import nn
+from mjdrive.errors import UsageError
 
 SPEED_SCALE = 10.0  # m/s
 TARGET_SCALE = 50.0  # metres: the sparse points are up to ~50 m apart
@@ -46,7 +47,7 @@ class Encoder(nn.Module):
             return
         h, w = conv_output_size(height, width)
         if h < 1 or w < 1:
-            raise ValueError(f"cameras of {width}x{height} are too small for 4 stride-2 convolutions; "
+            raise UsageError(f"cameras of {width}x{height} are too small for 4 stride-2 convolutions; "
                              "use at least 46x46")
         layers, c_in = [], 9
         for c_out in (32, 64, 128, 256):

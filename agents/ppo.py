@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from mjdrive.errors import UsageError
 
 # The paper's Table I differs between its two routes; random routes are long, like the long one.
 PER_TASK = {"short_route": dict(timesteps_per_update=2400, minibatch_size=300)}
@@ -94,24 +95,24 @@ class PPOConfig:
 
     def validate(self):
         if self.preset not in PRESETS:
-            raise ValueError(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+            raise UsageError(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         for name in ("actors", "interactions", "epochs", "timesteps_per_update", "minibatch_size", "hidden"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.timesteps_per_update % self.actors:
-            raise ValueError(f"timesteps_per_update ({self.timesteps_per_update}) must be a multiple of actors "
+            raise UsageError(f"timesteps_per_update ({self.timesteps_per_update}) must be a multiple of actors "
                              f"({self.actors}): each actor collects the same number of steps")
         for name in ("lr", "adam_eps", "gamma", "gae_lambda", "clip", "value_coef", "entropy_coef",
                      "max_grad_norm", "actor_timeout"):
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0:
-                raise ValueError(f"{name} must be a finite number >= 0, got {v}")
+                raise UsageError(f"{name} must be a finite number >= 0, got {v}")
         if not (0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1):
-            raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
+            raise UsageError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
         if self.eval_every < 0:
-            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
+            raise UsageError(f"eval_every must be >= 0, got {self.eval_every}")
         if self.eval_protocol not in EVAL_PROTOCOLS:
-            raise ValueError(f"eval_protocol must be paper or leaderboard, got {self.eval_protocol!r}")
+            raise UsageError(f"eval_protocol must be paper or leaderboard, got {self.eval_protocol!r}")
 
     @property
     def camera_size(self):

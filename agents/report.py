@@ -16,7 +16,7 @@ def plot_curve(log: list[dict], path, title: str) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mjdrive.viz import save_figure
+    from mjdrive.viz import save_figure, styled_axes
 
     fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
     x = [e["interactions"] for e in log if e.get("train_score") is not None]
@@ -29,11 +29,7 @@ def plot_curve(log: list[dict], path, title: str) -> Path:
     if st:
         ax.plot([e["interactions"] for e in st], [e["eval_stochastic_score"] for e in st], color="tab:green",
                 marker=".", ms=3, alpha=0.8, label="evaluation (stochastic, from the route start)")
-    ax.set_xlabel("environment interactions")
-    ax.set_ylabel("paper score (dense points crossed without a mistake)")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
+    styled_axes(ax, title, "environment interactions", "paper score (dense points crossed without a mistake)")
     fig.tight_layout()
     return save_figure(fig, path)
 
@@ -46,7 +42,9 @@ def write_training_rrd(path, task: str, evals: list[dict], town: str = "town01")
 
     path = Path(path)
     tmp = path.with_name(path.name + ".partial")
-    net = _network(town)
+    from mjdrive.tasks import road_network
+
+    net = road_network(town)
     logger = RerunLogger(rrd=str(tmp), application_id="mjdrive-train")
     rr, rec = logger.rr, logger.rec
     route = ROUTES[task](net) if task in ROUTES else None
@@ -67,14 +65,3 @@ def write_training_rrd(path, task: str, evals: list[dict], town: str = "town01")
     logger.close()
     os.replace(tmp, path)
     return path
-
-
-_NETWORKS: dict = {}
-
-
-def _network(town: str):
-    from mjdrive.town import RoadNetwork, get_town
-
-    if town not in _NETWORKS:
-        _NETWORKS[town] = RoadNetwork(get_town(town))
-    return _NETWORKS[town]

@@ -7,6 +7,8 @@ to OSMesa when no EGL library is installed.
 
 from __future__ import annotations
 
+from mjdrive.errors import MjdriveError, UsageError
+
 import ctypes.util
 import os
 
@@ -62,11 +64,11 @@ def choose_backend() -> str:
     return backend
 
 
-class RenderingUnavailable(RuntimeError):
+class RenderingUnavailable(MjdriveError, RuntimeError):
     """No off-screen OpenGL context could be created."""
 
 
-class RenderSizeError(ValueError):
+class RenderSizeError(UsageError):
     """The GL backend works but cannot allocate an image this large."""
 
 

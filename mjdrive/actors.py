@@ -24,6 +24,7 @@ import time
 import traceback
 
 import numpy as np
+from mjdrive.errors import MjdriveError, UsageError
 
 # llvmpipe starts one render thread per core in every context; with several actors per core
 # those threads only compete (measured: benchmarks/train_throughput.py)
@@ -54,7 +55,7 @@ class StepResult:
     episode: dict | None = None  # summary of the episode that ended at this step
 
 
-class ActorFailure(RuntimeError):
+class ActorFailure(MjdriveError, RuntimeError):
     """An actor process died, raised or hung. `state` is the last known state of its episode."""
 
     def __init__(self, actor_id: int, what: str, state: dict, detail: str = ""):
@@ -114,7 +115,7 @@ def _serve(conn, spec: ActorSpec, env_vars: dict):
             elif cmd == "set_state":
                 reply = dict(env.set_state(arg).observation)
             else:
-                raise ValueError(f"unknown actor command {cmd!r}")
+                raise UsageError(f"unknown actor command {cmd!r}")
             conn.send(("ok", reply, _position(env)))
         except Exception as exc:  # reported to the learner with the actor's state
             conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}", _position(env)))
@@ -217,7 +218,7 @@ class Actors:
     def set_state(self, states: list[dict]) -> list[dict]:
         """Restore snapshots of get_state; returns the observations to act on."""
         if len(states) != len(self):
-            raise ValueError(f"{len(states)} actor snapshots for {len(self)} actors")
+            raise UsageError(f"{len(states)} actor snapshots for {len(self)} actors")
         return self._call("set_state", states)
 
     def close(self):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from mjdrive.errors import UsageError
 
 
 def temp_path(path) -> Path:
@@ -51,16 +52,16 @@ def _check_writable_ancestor(path: Path, start: Path, option: str) -> None:
     """The nearest existing folder at or above `start` must be a folder we can write in."""
     existing = next((p for p in (start, *start.parents) if p.exists()), None)
     if existing is not None and not existing.is_dir():
-        raise ValueError(f"{option} {path}: {existing} is a file, not a folder; choose another path")
+        raise UsageError(f"{option} {path}: {existing} is a file, not a folder; choose another path")
     if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
-        raise ValueError(f"{option} {path}: cannot write in {existing} (permission denied); choose another path")
+        raise UsageError(f"{option} {path}: cannot write in {existing} (permission denied); choose another path")
 
 
 def check_output_file(path, option: str = "--out") -> Path:
     """Refuse, before any work, an output file path that cannot be written at the end."""
     path = Path(path)
     if path.is_dir():
-        raise ValueError(f"{option} {path} is an existing folder; give a file path such as {path / 'data.h5'}")
+        raise UsageError(f"{option} {path} is an existing folder; give a file path such as {path / 'data.h5'}")
     _check_writable_ancestor(path, path.parent, option)
     return path
 
@@ -69,6 +70,6 @@ def check_output_dir(path, option: str = "--out") -> Path:
     """Refuse, before any work, an output folder that cannot be created or written."""
     path = Path(path)
     if path.exists() and not path.is_dir():
-        raise ValueError(f"{option} {path} is an existing file, not a folder; choose another path")
+        raise UsageError(f"{option} {path} is an existing file, not a folder; choose another path")
     _check_writable_ancestor(path, path, option)
     return path

@@ -8,6 +8,7 @@ import xml.etree.ElementTree as ET
 from importlib import resources
 
 import numpy as np
+from mjdrive.errors import UsageError
 
 WHEELBASE = 2.70
 TRACK = 1.60
@@ -43,12 +44,12 @@ class Controls:
         a = np.asarray(action, dtype=np.float64).ravel()
         expected = (2, 3) if allow_brake else (2,)
         if a.shape[0] not in expected:
-            raise ValueError(
+            raise UsageError(
                 f"action must have {' or '.join(map(str, expected))} values "
                 f"[steer, throttle{', brake' if allow_brake else ''}], got shape {np.shape(action)}"
             )
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"action contains non-finite values: {a.tolist()}; "
+            raise UsageError(f"action contains non-finite values: {a.tolist()}; "
                              "the policy produced NaN or inf")
         brake = float(np.clip(a[2], 0, 1)) if a.shape[0] == 3 else 0.0
         return cls(float(np.clip(a[0], -1, 1)), float(np.clip(a[1], 0, 1)), brake)
@@ -81,7 +82,7 @@ class CarActuators:
         self.drive = np.array([aid("drive_rear_left"), aid("drive_rear_right")])
         self.brake = np.array([aid(f"brake_{w}") for w in WHEELS])
         if min(self.steer.min(), self.drive.min(), self.brake.min()) < 0:
-            raise ValueError("the model lacks the mjdrive car actuators")
+            raise UsageError("the model lacks the mjdrive car actuators")
 
     def apply(self, data, controls: Controls, forward_speed: float):
         data.ctrl[self.steer] = ackermann_angles(controls.steer)

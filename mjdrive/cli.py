@@ -78,6 +78,7 @@ def cmd_tasks(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mjdrive", description=__doc__ or "mjdrive")
+    parser.add_argument("--version", action="version", version=f"mjdrive {mjdrive.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("snapshot", help="render the cameras and a top-down view of a town")
@@ -101,10 +102,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from mjdrive.errors import MjdriveError
+
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (KeyError, ValueError, FileNotFoundError, RuntimeError) as exc:
+    except MjdriveError as exc:  # ours: the message names the fix; anything else is a bug and shows its traceback
         print(f"mjdrive {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

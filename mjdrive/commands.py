@@ -7,13 +7,14 @@ import sys
 from pathlib import Path
 
 from mjdrive.cli_types import camera_dim, nonneg_float, nonneg_int, positive_float, positive_int
+from mjdrive.errors import StateError, UsageError
 
 
 def _wrote(*paths) -> None:
     """Print `wrote P` only for files that exist; a promised file that is missing is an error."""
     missing = [str(p) for p in paths if not Path(p).is_file()]
     if missing:
-        raise RuntimeError(f"expected output file(s) {', '.join(missing)} were not written")
+        raise StateError(f"expected output file(s) {', '.join(missing)} were not written")
     for p in paths:
         print(f"wrote {p}")
 
@@ -63,7 +64,7 @@ def _logger(args):
 def cmd_evaluate(args) -> int:
     from mjdrive.atomic import check_output_dir, check_output_file
     from mjdrive.evaluate import AgentCallError, AgentError, check_tasks, evaluate, format_table, load_agent
-    from mjdrive.tasks import _network
+    from mjdrive.tasks import road_network
     from mjdrive.viz import error_map_png
 
     # every argument is checked before the first episode, so a typo in the last task name
@@ -76,7 +77,7 @@ def cmd_evaluate(args) -> int:
     if results_path.exists() and not args.resume:
         previous = _read_json(results_path)
         if previous is not None and not previous.get("complete", True):
-            raise ValueError(f"{results_path} holds an incomplete run; continue it with --resume, "
+            raise UsageError(f"{results_path} holds an incomplete run; continue it with --resume, "
                              f"or use another --out")
     agent = load_agent(args.agent)
     logger = _logger(args)
@@ -93,7 +94,7 @@ def cmd_evaluate(args) -> int:
         if logger is not None:
             logger.log_error_map()
             logger.close()
-    png = error_map_png(_network("town01"), [dict(e, agent=results["agent"]) for e in results["episodes"]],
+    png = error_map_png(road_network("town01"), [dict(e, agent=results["agent"]) for e in results["episodes"]],
                         out / "error_map.png", title="trajectories and infractions",
                         task=", ".join(results["tasks"]))
     print(format_table(results))
@@ -117,14 +118,14 @@ def cmd_leaderboard(args) -> int:
 
 def cmd_view(args) -> int:
     from mjdrive.dataset import DemoDataset
-    from mjdrive.tasks import _network
+    from mjdrive.tasks import road_network
     from mjdrive.route import ROUTES
     from mjdrive.viz import RerunLogger
 
     ds = DemoDataset(args.dataset)
     if not 0 <= args.episode < ds.n_episodes:
-        raise ValueError(f"episode {args.episode} out of range: the dataset has {ds.n_episodes} episodes")
-    net = _network("town01")
+        raise UsageError(f"episode {args.episode} out of range: the dataset has {ds.n_episodes} episodes")
+    net = road_network("town01")
     logger = _logger(args) or RerunLogger(spawn=True)
     start, n = int(ds.episode_start[args.episode]), int(ds.episode_length[args.episode])
     idx = list(range(start, start + n))
@@ -178,11 +179,11 @@ def cmd_train(args) -> int:
     from mjdrive.agents.bc import PRESETS, BCConfig, train_bc
     from mjdrive.agents.device import resolve_device
     from mjdrive.atomic import check_output_dir
+    from mjdrive.cli_config import config_from_args
 
-    preset = PRESETS[args.preset]
     check_output_dir(args.out)
-    config = BCConfig(dataset=args.dataset, out=args.out, epochs=args.epochs or preset["epochs"],
-                      batch_size=args.batch_size, lr=args.lr, seed=args.seed, device=resolve_device(args.device))
+    config = config_from_args(BCConfig, args, epochs=args.epochs or PRESETS[args.preset]["epochs"],
+                              device=resolve_device(args.device))
     summary = train_bc(config)
     print(f"config: {json.dumps(dataclasses.asdict(config))}")
     print(f"best validation loss {summary['best_val_loss']:.4f}; {summary['samples_per_s']:.0f} samples/s")
@@ -191,18 +192,18 @@ def cmd_train(args) -> int:
 
 
 def add_train_subcommands(sub) -> None:
+    from mjdrive.agents.bc_config import PRESETS, BCConfig  # torch-free
+    from mjdrive.cli_config import add_config_arguments
+
     p = sub.add_parser("train", help="train an agent from demonstrations")
     algo = p.add_subparsers(dest="algorithm", required=True)
-    b = algo.add_parser("bc", help="behaviour cloning")
-    b.add_argument("--dataset", required=True)
-    b.add_argument("--out", required=True)
-    b.add_argument("--preset", choices=["fast", "paper"], default="fast",
-                   help="fast: 96x54 cameras, minutes on a CPU; paper: 256x144 (record the dataset to match)")
-    b.add_argument("--epochs", type=nonneg_int, default=0, help="0: the preset's")
-    b.add_argument("--batch-size", type=positive_int, default=128)
-    b.add_argument("--lr", type=positive_float, default=3e-4)
-    b.add_argument("--seed", type=nonneg_int, default=0)
-    b.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    b = algo.add_parser("bc", help="behaviour cloning", description="Behaviour cloning; options from BCConfig.")
+    add_config_arguments(b, BCConfig, required=("dataset", "out"), defaults={
+        "epochs": (0, "0, the preset's: " + ", ".join(f"{k} {v['epochs']}" for k, v in PRESETS.items()))},
+        types={"batch_size": positive_int, "hidden": positive_int, "lr": positive_float})
+    b.add_argument("--preset", choices=tuple(PRESETS), default="fast",
+                   help="fast: 96x54 cameras, minutes on a CPU; paper: 256x144 (record the dataset to match); "
+                        "sets the default epochs [default: fast]")
     b.set_defaults(func=cmd_train)
 
     from mjdrive.train_commands import add_rl_parsers  # ppo, gail, bcgail

@@ -24,7 +24,7 @@ def run_demo(out="out/demo", episodes: int = 10, eval_episodes: int = 10, epochs
     from mjdrive.agents.checkpoint import CheckpointAgent
     from mjdrive.dataset import DatasetError, DemoDataset, record
     from mjdrive.evaluate import ExpertAgent, evaluate, format_table, leaderboard
-    from mjdrive.tasks import _network
+    from mjdrive.tasks import road_network
     from mjdrive.viz import RerunLogger, error_map_png
 
     out = Path(out)
@@ -72,7 +72,7 @@ def run_demo(out="out/demo", episodes: int = 10, eval_episodes: int = 10, epochs
     table = leaderboard([out / "expert", out / "bc"])
     atomic.write_text(out / "results.md", table + "\n")
     episodes_all = [dict(e, agent=r["agent"]) for r in runs for e in r["episodes"]]
-    error_map_png(_network("town01"), episodes_all, out / "trajectories.png",
+    error_map_png(road_network("town01"), episodes_all, out / "trajectories.png",
                   title="expert and BC trajectories", task="short_route")
     for r in runs:
         print(format_table(r))

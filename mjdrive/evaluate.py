@@ -45,12 +45,13 @@ import mjdrive
 from mjdrive import atomic
 from mjdrive.atomic import check_output_dir
 from mjdrive.scoring import infractions_per_km_of, score_episode
+from mjdrive.errors import MjdriveError, UsageError
 
 SCHEMA = "mjdrive-results/1"
 METRICS = ("paper_score", "route_completion", "driving_score", "infraction_penalty")
 
 
-class AgentError(ValueError):
+class AgentError(UsageError):
     """An agent that cannot be loaded or does not follow the protocol; `call` names the agent
     method whose result broke it, when there is one."""
 
@@ -139,7 +140,7 @@ def git_commit() -> str | None:
         return None
 
 
-class AgentCallError(RuntimeError):
+class AgentCallError(MjdriveError, RuntimeError):
     """An agent raised (or exited) inside one of its calls; names the agent, the call and where."""
 
     def __init__(self, agent_name: str, call: str, where: str, exc: BaseException):
@@ -218,13 +219,13 @@ def check_tasks(tasks) -> list[str]:
         tasks = [tasks]
     tasks = list(tasks)
     if not tasks:
-        raise ValueError("no task given; valid tasks: " + ", ".join(mjdrive.tasks.TASK_NAMES))
+        raise UsageError("no task given; valid tasks: " + ", ".join(mjdrive.tasks.TASK_NAMES))
     unknown = [t for t in tasks if t not in mjdrive.tasks.TASK_NAMES]
     if unknown:
-        raise ValueError(f"unknown task(s) {', '.join(map(repr, unknown))}; valid tasks: "
+        raise UsageError(f"unknown task(s) {', '.join(map(repr, unknown))}; valid tasks: "
                          f"{', '.join(mjdrive.tasks.TASK_NAMES)}")
     if len(set(tasks)) != len(tasks):
-        raise ValueError(f"task list {tasks} names a task twice; name each once")
+        raise UsageError(f"task list {tasks} names a task twice; name each once")
     return tasks
 
 
@@ -253,12 +254,12 @@ def _resume_from(path: Path, fresh: dict) -> dict:
     try:
         old = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"cannot resume from {path}: {exc}; use another --out or delete it") from exc
+        raise UsageError(f"cannot resume from {path}: {exc}; use another --out or delete it") from exc
     if old.get("schema") != SCHEMA:
-        raise ValueError(f"cannot resume from {path}: not an mjdrive results file; use another --out")
+        raise UsageError(f"cannot resume from {path}: not an mjdrive results file; use another --out")
     diff = [f"{k}: {old.get(k)!r} there, {fresh[k]!r} now" for k in RESUME_KEYS if old.get(k) != fresh[k]]
     if diff:
-        raise ValueError(f"cannot resume {path}: it was run with other settings ({'; '.join(diff)}); "
+        raise UsageError(f"cannot resume {path}: it was run with other settings ({'; '.join(diff)}); "
                          f"rerun with the same settings, or use another --out")
     fresh["episodes"] = [e for e in old["episodes"]]
     return fresh
@@ -282,9 +283,9 @@ def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool =
 
     tasks = check_tasks(tasks)
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
-        raise ValueError(f"episodes must be a whole number of at least 1, got {episodes!r}")
+        raise UsageError(f"episodes must be a whole number of at least 1, got {episodes!r}")
     if protocol not in PROTOCOLS:
-        raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}")
+        raise UsageError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}")
     out = None if out is None else check_output_dir(out)
     name = agent_name(agent)
     results = {"schema": SCHEMA, "agent": name, "mjdrive_version": mjdrive.__version__,
@@ -379,11 +380,11 @@ def load_results(path) -> list[dict]:
     try:
         data = json.loads(p.read_text())
     except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"cannot read results file {p}: {exc}") from exc
+        raise UsageError(f"cannot read results file {p}: {exc}") from exc
     if data.get("schema") == "mjdrive-results-set/1":
         return data["results"]
     if data.get("schema") != SCHEMA:
-        raise ValueError(f"{p} is not an mjdrive results file (schema {data.get('schema')!r})")
+        raise UsageError(f"{p} is not an mjdrive results file (schema {data.get('schema')!r})")
     return [data]
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from mjdrive.dataset import DemoDataset
+from mjdrive.errors import UsageError
 
 GYM_IDS = {"short_route": "mjdrive/ShortRoute-v0", "long_route": "mjdrive/LongRoute-v0",
            "random_route": "mjdrive/RandomRoute-v0"}
@@ -32,14 +33,14 @@ def export_minari(dataset, name: str) -> dict:
         import minari
         from minari.data_collector.episode_buffer import EpisodeBuffer
     except ImportError:
-        raise RuntimeError("Minari is not installed: pip install 'mjdrive[minari]' (or pip install minari)") from None
+        raise UsageError("Minari is not installed: pip install 'mjdrive[minari]' (or pip install minari)") from None
     import gymnasium
 
     if not NAME.match(name):
-        raise ValueError(f"Minari dataset name {name!r} must look like 'mjdrive/short_route-v0' "
+        raise UsageError(f"Minari dataset name {name!r} must look like 'mjdrive/short_route-v0' "
                          f"([namespace/]name-vN, letters, digits, _ and -)")
     if name in minari.list_local_datasets():
-        raise ValueError(f"a Minari dataset {name!r} exists already; delete it with `minari delete {name}` "
+        raise UsageError(f"a Minari dataset {name!r} exists already; delete it with `minari delete {name}` "
                          f"or pick another version (-v1)")
     ds = DemoDataset(dataset)
     keys = ("speed", "target", "command")

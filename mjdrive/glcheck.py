@@ -11,6 +11,8 @@ Processes started with "spawn" or "forkserver" import mjdrive afresh and render 
 
 from __future__ import annotations
 
+from mjdrive.errors import MjdriveError, UsageError
+
 import os
 
 _GL_PID: int | None = None  # the process that created mjdrive's first GL context
@@ -20,7 +22,7 @@ FIX = ("start worker processes with the 'spawn' or 'forkserver' method instead o
        "or create the environments with cameras=False")
 
 
-class ForkedGLError(RuntimeError):
+class ForkedGLError(MjdriveError, RuntimeError):
     """A GL context was asked for where it would deadlock (see the module doc)."""
 
 

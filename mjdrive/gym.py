@@ -14,6 +14,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mjdrive.tasks import TASK_NAMES
+from mjdrive.errors import UsageError
 
 
 def gym_id(task: str, version: int = 0) -> str:
@@ -42,7 +43,7 @@ class MjDriveEnv(gymnasium.Env):
         import mjdrive.tasks
 
         if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+            raise UsageError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.task_name, self.task_kwargs = task, task_kwargs
         self.dm_env = mjdrive.tasks.load(task, **task_kwargs)
         self.render_mode, self.render_size, self.render_camera = render_mode, render_size, render_camera

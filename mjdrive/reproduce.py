@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 from mjdrive import atomic
+from mjdrive.errors import UsageError
 
 TASKS = ("short_route", "long_route")
 METHODS = ("bc", "gail", "bcgail")
@@ -80,17 +81,17 @@ class ReproduceConfig:
         from mjdrive.agents.ppo import PRESETS
 
         if self.task not in TASKS:
-            raise ValueError(f"reproduce runs the paper's routes {', '.join(TASKS)}, not {self.task!r}")
+            raise UsageError(f"reproduce runs the paper's routes {', '.join(TASKS)}, not {self.task!r}")
         bad = [m for m in self.methods if m not in METHODS]
         if bad or not self.methods or len(set(self.methods)) != len(self.methods):
-            raise ValueError(f"methods must be distinct names among {', '.join(METHODS)}, got {list(self.methods)}")
+            raise UsageError(f"methods must be distinct names among {', '.join(METHODS)}, got {list(self.methods)}")
         if self.preset not in PRESETS or self.preset == "state":
-            raise ValueError(f"preset must be fast or paper, got {self.preset!r}")
+            raise UsageError(f"preset must be fast or paper, got {self.preset!r}")
         for name in ("seeds", "interactions", "actors", "demonstrations", "bc_epochs", "eval_episodes"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.generalisation_routes < 0 or self.bc_samples_per_epoch < 0 or self.timesteps_per_update < 0:
-            raise ValueError("generalisation_routes, bc_samples_per_epoch and timesteps_per_update must be >= 0")
+            raise UsageError("generalisation_routes, bc_samples_per_epoch and timesteps_per_update must be >= 0")
 
     @property
     def camera_size(self):
@@ -132,10 +133,10 @@ def check_plan(config: ReproduceConfig) -> dict:
         try:
             old = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{path} cannot be read ({exc}); use another --out") from exc
+            raise UsageError(f"{path} cannot be read ({exc}); use another --out") from exc
         diff = [f"{k}: {old.get(k)!r} there, {now[k]!r} now" for k in PLAN_KEYS if old.get(k) != now[k]]
         if diff:
-            raise ValueError(f"{config.out} holds an experiment with other settings ({'; '.join(diff)}); run it "
+            raise UsageError(f"{config.out} holds an experiment with other settings ({'; '.join(diff)}); run it "
                              "with its settings (only --interactions, --seeds, --methods and --device may change), "
                              "or use another --out")
         return old
@@ -317,32 +318,21 @@ def machine() -> dict:
 # -- the command -----------------------------------------------------------------------------------
 def add_parser(sub) -> None:
     """`mjdrive reproduce TASK --out DIR ...`, one option per ReproduceConfig field."""
-    from mjdrive.cli_types import nonneg_int
-    from mjdrive.train_commands import field_docs
+    from mjdrive.cli_config import add_config_arguments, field_docs
 
-    docs = field_docs(ReproduceConfig)
     p = sub.add_parser("reproduce", help="the paper's experiment on one route: BC, GAIL, BC-GAIL over seeds, "
                        "report and figures (resumable)",
                        description="Run, or continue, the paper's experiment; DIR/report.md holds the result.")
-    p.add_argument("task", choices=TASKS, help=docs["task"])
-    for f in dataclasses.fields(ReproduceConfig):
-        if f.name == "task":
-            continue
-        flag, help_text = "--" + f.name.replace("_", "-"), docs[f.name]
-        if f.name == "methods":
-            p.add_argument(flag, nargs="+", choices=METHODS, default=list(METHODS), help=f"{help_text} [default: all]")
-        elif f.name == "out":
-            p.add_argument(flag, required=True, help=help_text)
-        elif f.type in ("int", int):
-            p.add_argument(flag, type=nonneg_int, default=f.default, help=f"{help_text} [default: {f.default}]")
-        else:
-            choices = ("fast", "paper") if f.name == "preset" else None
-            p.add_argument(flag, default=f.default, choices=choices, help=f"{help_text} [default: {f.default}]")
+    p.add_argument("task", choices=TASKS, help=field_docs(ReproduceConfig)["task"])
+    add_config_arguments(p, ReproduceConfig, skip=("task",),
+                         choices={"methods": METHODS, "preset": ("fast", "paper")})
     p.set_defaults(func=cmd_reproduce)
 
 
 def cmd_reproduce(args) -> int:
-    config = ReproduceConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(ReproduceConfig)})
+    from mjdrive.cli_config import config_from_args
+
+    config = config_from_args(ReproduceConfig, args)
     start = time.perf_counter()
     results = reproduce(config)
     out = Path(config.out)

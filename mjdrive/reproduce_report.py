@@ -226,7 +226,7 @@ def curves_png(config, results: dict, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     from mjdrive.reproduce import run_dir
-    from mjdrive.viz import save_figure
+    from mjdrive.viz import save_figure, styled_axes
 
     colours = {"gail": "tab:blue", "bcgail": "tab:red", "bc": "0.3"}
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 6.5), dpi=100, sharex=True)
@@ -249,11 +249,8 @@ def curves_png(config, results: dict, path: Path) -> Path:
                        label=f"BC ({kind}, {bc['paper_score']['mean']:.1f})")
         ax.axhline(mx, color="0.6", lw=0.8, ls=":")
         ax.set_ylim(0, mx * 1.05)
-        ax.set_ylabel(f"score / {mx}")
-        ax.set_title(f"{kind} policy, from the route start", fontsize=10)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="lower right")
-    axes[1].set_xlabel("environment interactions")
+        styled_axes(ax, f"{kind} policy, from the route start", "environment interactions" if kind == "deterministic"
+                    else "", f"paper score / {mx}", task=results["task"])
     fig.suptitle(f"{results['task']} ({results['preset']} preset): average score vs interactions, mean ± std over seeds",
                  fontsize=11)
     fig.tight_layout()
@@ -275,7 +272,8 @@ def trajectory_figures(config, results: dict, out: Path) -> list[Path]:
     """trajectories.png and .rrd: one BC-GAIL run's deterministic evaluations during training
     (GAIL's when BC-GAIL was not run), mistakes in red: the paper's figure 7."""
     from mjdrive.agents.checkpoint import load_checkpoint
-    from mjdrive.agents.report import _network, write_training_rrd
+    from mjdrive.agents.report import write_training_rrd
+    from mjdrive.tasks import road_network
     from mjdrive.reproduce import run_dir
     from mjdrive.viz import error_map_png
 
@@ -289,8 +287,10 @@ def trajectory_figures(config, results: dict, out: Path) -> list[Path]:
     episodes = [{"trajectory": e["trajectory"], "infractions": e["infractions"],
                  "agent": f"update {e['update']} ({e['interactions']:,} interactions): "
                           f"{e['paper_score']}/{e['paper_score_max']}"} for e in chosen]
-    png = error_map_png(_network("town01"), episodes, out / "trajectories.png",
-                        title=f"{NAMES[method]} seed 0 on {config.task}: deterministic evaluations during training "
-                              "(mistakes in red)")
+    from mjdrive.route import ROUTES
+
+    net = road_network("town01")
+    png = error_map_png(net, episodes, out / "trajectories.png", route=ROUTES[config.task](net), task=config.task,
+                        title=f"{NAMES[method]} seed 0: deterministic evaluations during training (mistakes in red)")
     rrd = write_training_rrd(out / "trajectories.rrd", config.task, evals)
     return [png, rrd]

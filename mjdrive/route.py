@@ -16,6 +16,7 @@ import numpy as np
 from mjdrive.town.geometry import Polyline, wrap_angle
 from mjdrive.town.network import Node, RoadNetwork
 from mjdrive.town.spec import get_town
+from mjdrive.errors import UsageError
 
 STRAIGHT_THRESHOLD = math.radians(35.0)  # junction heading change below this is STRAIGHT
 
@@ -89,12 +90,12 @@ def lanes_through(net: RoadNetwork, nodes: list[Node], lane: int = 0) -> list[st
     for k in range(len(nodes) - 1):
         road = net.road_lane_id(nodes[k], nodes[k + 1], lane)
         if road not in net.lanes:
-            raise ValueError(f"no road from {nodes[k]} to {nodes[k + 1]}")
+            raise UsageError(f"no road from {nodes[k]} to {nodes[k + 1]}")
         if ids:
             prev = net.lanes[ids[-1]]
             conn = [s for s in prev.successors if net.lanes[s].successors == [road]]
             if not conn:
-                raise ValueError(f"no connection from {prev.id} to {road}")
+                raise UsageError(f"no connection from {prev.id} to {road}")
             ids.append(conn[0])
         ids.append(road)
     return ids
@@ -114,14 +115,14 @@ def _sparse_indices(dense_s, commands, n_sparse: int | None, spacing: float) -> 
     idx = sorted(keys)
     if n_sparse is not None:
         if len(idx) > n_sparse:
-            raise ValueError(f"route needs {len(idx)} sparse points (start, end, command changes), "
+            raise UsageError(f"route needs {len(idx)} sparse points (start, end, command changes), "
                              f"more than the {n_sparse} asked for")
         while len(idx) < n_sparse:  # split the longest gap, deterministically
             gaps = [dense_s[b] - dense_s[a] for a, b in zip(idx, idx[1:])]
             g = int(np.argmax(gaps))
             mid = int(np.searchsorted(dense_s, (dense_s[idx[g]] + dense_s[idx[g + 1]]) / 2))
             if mid in idx:
-                raise ValueError("route too short for the number of sparse points asked for")
+                raise UsageError("route too short for the number of sparse points asked for")
             idx.insert(g + 1, mid)
     else:
         out = [idx[0]]
@@ -157,7 +158,7 @@ def build_route(net: RoadNetwork, name: str, lane_ids: list[str], start_s: float
         commands_of[lid] = _junction_command(net, lid) if lane.kind == "junction" else RoadOption.LANE_FOLLOW
     path = Polyline(np.concatenate(pieces))
     if start_s + length > path.length + 1e-6:
-        raise ValueError(f"route {name}: {start_s + length:.1f} m asked, lanes give {path.length:.1f} m")
+        raise UsageError(f"route {name}: {start_s + length:.1f} m asked, lanes give {path.length:.1f} m")
     if n_dense is None:
         n_dense = int(round(length / dense_spacing)) + 1
     dense_s = np.linspace(start_s, start_s + length, n_dense)

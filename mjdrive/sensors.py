@@ -9,6 +9,7 @@ import numpy as np
 
 from mjdrive import glcheck
 from mjdrive._gl import check_rendering_possible, rendering_error
+from mjdrive.errors import UsageError
 
 CAMERA_NAMES = ("cam_left", "cam_center", "cam_right")
 
@@ -33,9 +34,9 @@ class CameraConfig:
 
     def __post_init__(self):
         if self.width < 8 or self.height < 8:
-            raise ValueError(f"camera size must be at least 8x8, got {self.width}x{self.height}")
+            raise UsageError(f"camera size must be at least 8x8, got {self.width}x{self.height}")
         if not 1.0 < self.fov_deg < 179.0:
-            raise ValueError(f"fov_deg must be in (1, 179), got {self.fov_deg}")
+            raise UsageError(f"fov_deg must be in (1, 179), got {self.fov_deg}")
 
     @property
     def fovy_deg(self) -> float:
@@ -128,7 +129,7 @@ class StateMirror:
         import mujoco
 
         if src_data.qpos.shape != self.data.qpos.shape:
-            raise ValueError("render and physics models differ in their joints")
+            raise UsageError("render and physics models differ in their joints")
         self.data.qpos[:] = src_data.qpos
         self.data.qvel[:] = src_data.qvel
         self.data.time = src_data.time

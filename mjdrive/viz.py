@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mjdrive.errors import UsageError
 from mjdrive.route import RoadOption
 
 YELLOW = (255, 210, 0)
@@ -80,7 +81,7 @@ class RerunLogger:
         elif connect:
             self.rec.connect_grpc(connect, default_blueprint=_blueprint())
         else:
-            raise ValueError("give rrd, spawn or connect")
+            raise UsageError("give rrd, spawn or connect")
         self.image_every = image_every
         self._town_logged = False
         self.infractions: list[dict] = []

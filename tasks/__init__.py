@@ -30,6 +30,7 @@ from mjdrive.route import short_route as _short_route
 from mjdrive.sensors import CameraConfig, RenderQuality
 from mjdrive.town import RoadNetwork, get_town
 from mjdrive.world import world_xml
+from mjdrive.errors import OptionError, UnknownNameError, UsageError
 
 DOMAIN = "town01"
 DOMAINS = (DOMAIN,)
@@ -69,10 +70,10 @@ class TaskConfig:
     def __post_init__(self):
         for name, allowed in (("mode", MODES), ("protocol", PROTOCOL_NAMES), ("split", SPLITS)):
             if getattr(self, name) not in allowed:
-                raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+                raise UsageError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         if self.camera_size is not None:
             if len(self.camera_size) != 2:
-                raise ValueError(f"camera_size must be (width, height), got {self.camera_size!r}")
+                raise UsageError(f"camera_size must be (width, height), got {self.camera_size!r}")
             object.__setattr__(self, "camera_size", (int(self.camera_size[0]), int(self.camera_size[1])))
 
     @classmethod
@@ -81,7 +82,7 @@ class TaskConfig:
         fields = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(options) - fields)
         if unknown:
-            raise TypeError(f"unknown task option(s) {', '.join(unknown)}; TaskConfig's options: "
+            raise OptionError(f"unknown task option(s) {', '.join(unknown)}; TaskConfig's options: "
                             f"{', '.join(sorted(fields))}")
         return dataclasses.replace(config or cls(), **options)
 
@@ -172,13 +173,13 @@ def load(domain_or_task: str, task_name: str | None = None, *, seed=None, config
     else:
         domain, name = domain_or_task, task_name
     if not isinstance(name, str):
-        raise TypeError(f"task_name must be a task name, got {name!r} (the seed is a keyword: seed=...)")
+        raise OptionError(f"task_name must be a task name, got {name!r} (the seed is a keyword: seed=...)")
     if domain not in DOMAINS:
-        raise KeyError(f"unknown domain {domain!r}; domains: {', '.join(DOMAINS)}")
+        raise UnknownNameError(f"unknown domain {domain!r}; domains: {', '.join(DOMAINS)}")
     try:
         factory = SUITE[name]
     except KeyError:
-        raise KeyError(f"unknown task {name!r}; valid tasks: {', '.join(TASK_NAMES)}") from None
+        raise UnknownNameError(f"unknown task {name!r}; valid tasks: {', '.join(TASK_NAMES)}") from None
     return factory(seed=seed, config=config, town=domain, **{**(task_kwargs or {}), **options})
 
 

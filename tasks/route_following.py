@@ -36,6 +36,7 @@ from mjdrive.route import ProgressTracker, RoadOption, Route
 from mjdrive.scoring import EpisodeRecord
 from mjdrive.sensors import CameraConfig, CameraRig
 from mjdrive.world import SUBSTEPS, World, compiled_model
+from mjdrive.errors import StateError, UsageError
 
 EVALUATION = "evaluation"
 TRAINING = "training"
@@ -62,9 +63,9 @@ class RouteTask(base.Task):
                  infraction_config: InfractionConfig = InfractionConfig(), end_on=END_ON_ANY, random=None,
                  render_xml: str | None = None):
         if mode not in (EVALUATION, TRAINING):
-            raise ValueError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
+            raise UsageError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
         if (route is None) == (route_fn is None):
-            raise ValueError("give exactly one of route and route_fn")
+            raise UsageError("give exactly one of route and route_fn")
         super().__init__(random=random)
         self.network = network
         self.render_xml = render_xml
@@ -76,7 +77,7 @@ class RouteTask(base.Task):
         self.infraction_config = infraction_config
         unknown = set(end_on) - set(KINDS)
         if unknown:
-            raise ValueError(f"end_on has unknown infraction kinds {sorted(unknown)}; kinds: {', '.join(KINDS)}")
+            raise UsageError(f"end_on has unknown infraction kinds {sorted(unknown)}; kinds: {', '.join(KINDS)}")
         self.end_on = tuple(end_on)
         self.world: World | None = None
         self.rig: CameraRig | None = None
@@ -95,7 +96,7 @@ class RouteTask(base.Task):
     def render_model(self):
         """The full model (town meshes included) that cameras and pictures are drawn from."""
         if self.render_xml is None:
-            raise ValueError("this task was built without a render model")
+            raise UsageError("this task was built without a render model")
         return compiled_model(self.render_xml)
 
     def _bind(self, physics):
@@ -295,7 +296,7 @@ class RouteEnvironment(control.Environment):
         import mujoco
 
         if self._task.world is None:
-            raise RuntimeError("reset the environment before taking a snapshot")
+            raise StateError("reset the environment before taking a snapshot")
         m, d = self._physics.model.ptr, self._physics.data.ptr
         spec = mujoco.mjtState.mjSTATE_INTEGRATION
         physics = np.empty(mujoco.mj_stateSize(m, spec))

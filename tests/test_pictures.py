@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from mjdrive.route import short_route
-from mjdrive.tasks import _network
+from mjdrive.tasks import road_network
 from mjdrive.viz import AGENT_COLOURS, RerunLogger, agent_colour, error_map_png, styled_axes
 from test_evaluate import RERUN, rrd_rows
 
@@ -24,7 +24,7 @@ def _has_colour(img, rgb, tol=45, min_pixels=40):
 
 @pytest.fixture(scope="module")
 def net():
-    return _network("town01")
+    return road_network("town01")
 
 
 def test_error_map_zooms_to_the_route_with_agents_route_and_infractions(net, tmp_path):

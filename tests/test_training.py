@@ -182,7 +182,7 @@ def test_bad_train_inputs_are_refused_before_any_actor_starts(tmp_path, state_de
         (["train", "bcgail", "--out", str(tmp_path / "b")], "bcgail needs --dataset"),
         (["train", "ppo", "--out", str(tmp_path / "p"), "--actors", "7"], "must be a multiple of actors"),
         (["train", "ppo", "--out", str(tmp_path / "p"), "--device", "cuda:7"], "cuda"),
-        (["train", "ppo", "--out", str(tmp_path / "p"), "--task", "short_rout"], "unknown task 'short_rout'"),
+        (["train", "ppo", "--out", str(tmp_path / "p"), "--task", "short_rout"], "invalid choice: 'short_rout'"),
         (["train", "ppo", "--out", str(tmp_path / "p"), "--lr", "inf"], "not a finite number"),
     ]
     for args, message in cases:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from mjdrive.errors import UsageError
 
 
 def wrap_angle(a):
@@ -16,7 +17,7 @@ class Polyline:
     def __init__(self, points):
         pts = np.asarray(points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
-            raise ValueError(f"a polyline needs an (N>=2, 2) array, got shape {pts.shape}")
+            raise UsageError(f"a polyline needs an (N>=2, 2) array, got shape {pts.shape}")
         keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9])
         self.points = pts[keep]
         seg = np.diff(self.points, axis=0)

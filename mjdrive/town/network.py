@@ -15,6 +15,7 @@ import numpy as np
 
 from mjdrive.town.geometry import Polyline, bezier, wrap_angle
 from mjdrive.town.spec import TownSpec
+from mjdrive.errors import UsageError
 
 Node = tuple[int, int]
 OUTER_BLOCK_DEPTH = 45.0  # depth of the built-up ring outside the boundary roads, metres
@@ -252,7 +253,7 @@ class RoadNetwork:
                     dist[nxt], prev[nxt] = nd, lid
                     heapq.heappush(heap, (nd, nxt))
         if goal_lane not in dist:
-            raise ValueError(f"no path from {start_lane} to {goal_lane}")
+            raise UsageError(f"no path from {start_lane} to {goal_lane}")
         path = [goal_lane]
         while path[-1] != start_lane:
             path.append(prev[path[-1]])

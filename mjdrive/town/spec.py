@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from mjdrive.errors import UnknownNameError, UsageError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,16 +34,16 @@ class TownSpec:
 
     def __post_init__(self):
         if self.grid[0] < 2 or self.grid[1] < 2:
-            raise ValueError(f"TownSpec.grid must be at least (2, 2), got {self.grid}")
+            raise UsageError(f"TownSpec.grid must be at least (2, 2), got {self.grid}")
         if self.lanes_per_direction < 1:
-            raise ValueError("TownSpec.lanes_per_direction must be >= 1")
+            raise UsageError("TownSpec.lanes_per_direction must be >= 1")
         if self.block_length < 4 * (self.road_half_width + self.corner_radius):
-            raise ValueError(
+            raise UsageError(
                 f"TownSpec.block_length={self.block_length} is too short for the road width; "
                 f"use at least {4 * (self.road_half_width + self.corner_radius):.1f} m"
             )
         if not 0.0 <= self.building_density <= 1.0:
-            raise ValueError("TownSpec.building_density must be in [0, 1]")
+            raise UsageError("TownSpec.building_density must be in [0, 1]")
 
     @property
     def road_half_width(self) -> float:
@@ -74,4 +75,4 @@ def get_town(name: str) -> TownSpec:
     try:
         return TOWNS[name]
     except KeyError:
-        raise KeyError(f"unknown town {name!r}; known towns: {sorted(TOWNS)}") from None
+        raise UnknownNameError(f"unknown town {name!r}; known towns: {sorted(TOWNS)}") from None
