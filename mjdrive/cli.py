@@ -82,10 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("snapshot", help="render the cameras and a top-down view of a town")
-    p.add_argument("--town", default="town01")
-    p.add_argument("--out", default="out/snapshot")
-    p.add_argument("--width", type=camera_dim, default=256)
-    p.add_argument("--height", type=camera_dim, default=144)
+    p.add_argument("--town", default="town01", choices=sorted(mjdrive.TOWNS), help="the town [default: town01]")
+    p.add_argument("--out", default="out/snapshot", help="folder for the PNGs [default: out/snapshot]")
+    p.add_argument("--width", type=camera_dim, default=256, help="camera image width [default: 256]")
+    p.add_argument("--height", type=camera_dim, default=144, help="camera image height [default: 144]")
     p.add_argument("--pretty", action="store_true", help="shadows and MSAA (slow on a CPU)")
     p.set_defaults(func=cmd_snapshot)
 

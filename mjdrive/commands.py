@@ -34,14 +34,20 @@ def cmd_record(args) -> int:
     return 0
 
 
+def _task_names():
+    from mjdrive.tasks import TASK_NAMES  # cheap: dm_control's engine is not imported
+
+    return TASK_NAMES
+
+
 def add_subcommands(sub) -> None:
     p = sub.add_parser("record", help="record expert demonstrations to an HDF5 dataset")
-    p.add_argument("--task", default="short_route")
-    p.add_argument("--episodes", type=positive_int, default=10)
+    p.add_argument("--task", default="short_route", choices=_task_names(), help="the task [default: short_route]")
+    p.add_argument("--episodes", type=positive_int, default=10, help="episodes to record [default: 10]")
     p.add_argument("--out", required=True, help="the HDF5 file to write (not a folder)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="episode k uses expert noise seed SEED+k")
-    p.add_argument("--width", type=camera_dim, default=256)
-    p.add_argument("--height", type=camera_dim, default=144)
+    p.add_argument("--width", type=camera_dim, default=256, help="camera image width [default: 256]")
+    p.add_argument("--height", type=camera_dim, default=144, help="camera image height [default: 144]")
     p.add_argument("--noise", type=nonneg_float, default=0.01, help="std of the expert's steering noise")
     p.add_argument("--no-cameras", action="store_true", help="state only (no images)")
     p.set_defaults(func=cmd_record)
@@ -150,13 +156,14 @@ def _rerun_args(p):
 def add_more_subcommands(sub) -> None:
     p = sub.add_parser("evaluate", help="leaderboard-style evaluation of an agent")
     p.add_argument("--agent", required=True, help="'expert', a .pt checkpoint or a Python file with an agent class")
-    p.add_argument("--task", nargs="+", default=["short_route"])
+    p.add_argument("--task", nargs="+", default=["short_route"],
+                   help=f"task(s) to drive: {', '.join(_task_names())} [default: short_route]")
     p.add_argument("--episodes", type=positive_int, default=10, help="episodes per task")
-    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--seed", type=nonneg_int, default=0, help="episode k uses seed SEED+k [default: 0]")
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
     p.add_argument("--protocol", choices=["leaderboard", "paper"], default="leaderboard",
                    help="leaderboard: CARLA rules, drive on after collisions/invasions; paper: end at the first")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="folder for results.json, error_map.png (and error.log)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted or failed run in --out after its finished episodes")
     _rerun_args(p)
@@ -168,7 +175,7 @@ def add_more_subcommands(sub) -> None:
 
     p = sub.add_parser("view", help="replay a recorded demonstration into rerun")
     p.add_argument("dataset")
-    p.add_argument("--episode", type=nonneg_int, default=0)
+    p.add_argument("--episode", type=nonneg_int, default=0, help="episode index in the dataset [default: 0]")
     _rerun_args(p)
     p.set_defaults(func=cmd_view)
 
@@ -221,9 +228,9 @@ def cmd_demo(args) -> int:
 
 def add_demo_subcommand(sub) -> None:
     p = sub.add_parser("demo", help="record, train BC, evaluate expert and BC on the short route (the main job)")
-    p.add_argument("--out", default="out/demo")
+    p.add_argument("--out", default="out/demo", help="folder for everything the demo writes [default: out/demo]")
     p.add_argument("--episodes", type=positive_int, default=10, help="expert demonstrations to record")
-    p.add_argument("--eval-episodes", type=positive_int, default=10)
+    p.add_argument("--eval-episodes", type=positive_int, default=10, help="evaluation episodes per agent [default: 10]")
     p.add_argument("--epochs", type=nonneg_int, default=0, help="BC epochs (0: the fast preset's 40)")
-    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the recording, BC and the evaluation [default: 0]")
     p.set_defaults(func=cmd_demo)
