@@ -66,6 +66,9 @@ class TaskConfig:
     20 held-out seeds."""
     route_seed: int | None = None
     """random_route only: always drive the route of this seed."""
+    full_model: bool = False
+    """Step the model with the town's visual meshes, for tools that draw physics.model directly
+    (dm_control.viewer); each physics step then costs more. physics.render shows the town either way."""
 
     def __post_init__(self):
         for name, allowed in (("mode", MODES), ("protocol", PROTOCOL_NAMES), ("split", SPLITS)):
@@ -114,12 +117,13 @@ def make_task_environment(route_or_fn, seed=None, config: TaskConfig = TaskConfi
     geometry = cam or CameraConfig()  # the XML depends on camera geometry, not on image size
     render_xml = world_xml(net.spec, geometry, config.quality, town, True)
     kwargs = dict(cameras=cam, mode=config.mode, brake=config.brake, infraction_config=config.infraction_config,
-                  random=seed, end_on=PROTOCOLS[config.protocol], render_xml=render_xml)
+                  random=seed, end_on=PROTOCOLS[config.protocol], render_xml=render_xml,
+                  full_model=config.full_model)
     if callable(route_or_fn):
         task = RouteTask(net, route_fn=route_or_fn, **kwargs)
     else:
         task = RouteTask(net, route=route_or_fn, **kwargs)
-    return make_environment(world_xml(net.spec, geometry, config.quality, town, False), task)
+    return make_environment(world_xml(net.spec, geometry, config.quality, town, config.full_model), task)
 
 
 SUITE = containers.TaggedTasks()

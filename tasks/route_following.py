@@ -61,7 +61,7 @@ class RouteTask(base.Task):
     def __init__(self, network, route: Route | None = None, route_fn=None, cameras: CameraConfig | None = CameraConfig(),
                  mode: str = EVALUATION, brake: bool = False,
                  infraction_config: InfractionConfig = InfractionConfig(), end_on=END_ON_ANY, random=None,
-                 render_xml: str | None = None):
+                 render_xml: str | None = None, full_model: bool = False):
         if mode not in (EVALUATION, TRAINING):
             raise UsageError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
         if (route is None) == (route_fn is None):
@@ -69,6 +69,7 @@ class RouteTask(base.Task):
         super().__init__(random=random)
         self.network = network
         self.render_xml = render_xml
+        self.full_model = full_model  # the stepped model is the render model: no mirror needed
         self.route = route
         self._route_fn = route_fn
         self.cameras = cameras
@@ -324,6 +325,6 @@ class RouteEnvironment(control.Environment):
 
 
 def make_environment(xml: str, task: RouteTask) -> RouteEnvironment:
-    physics = DrivingPhysics.from_world_xml(xml, task.network, task.render_xml)
+    physics = DrivingPhysics.from_world_xml(xml, task.network, None if task.full_model else task.render_xml)
     # the task's own route timeout ends episodes; no dm_control step limit on top
     return RouteEnvironment(physics, task, time_limit=float("inf"), n_sub_steps=SUBSTEPS)

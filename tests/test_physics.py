@@ -110,3 +110,18 @@ def test_a_divergence_is_caught_in_the_physics_step_and_ends_the_episode():
     ts = env.step(np.array([0.0, 0.5]))
     assert ts.last() and ts.discount == 0.0 and env.task.infractions[-1].kind == "physics_divergence"
     assert all(np.isfinite(v).all() for v in ts.observation.values())
+
+
+def test_the_full_model_option_steps_the_town_for_tools_that_draw_physics_model():
+    light = mjdrive.tasks.load("short_route", seed=0, cameras=False)
+    full = mjdrive.tasks.load("short_route", seed=0, cameras=False, full_model=True)
+    for env in (light, full):
+        env.reset()
+        for _ in range(5):
+            env.step(np.array([0.0, 0.5]))
+    assert full.physics.model.ngeom > light.physics.model.ngeom  # the visual meshes are in the stepped model
+    np.testing.assert_allclose(full.physics.car_position(), light.physics.car_position(), atol=1e-6)
+    picture = full.physics.render(120, 160, camera_id="chase")
+    bare = Physics.render(full.physics, 120, 160, camera_id="chase")  # what dm_control.viewer draws
+    assert np.array_equal(picture, bare)
+    assert np.array_equal(picture, light.physics.render(120, 160, camera_id="chase"))
