@@ -21,6 +21,7 @@ interrupted ones from their checkpoints, and may raise --interactions or add see
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -145,7 +146,7 @@ def check_plan(config: ReproduceConfig) -> dict:
 
 
 class Timings:
-    """Seconds per stage, summed over sittings, in DIR/timings.json."""
+    """Seconds per stage, summed over sittings (an interrupted one included), in DIR/timings.json."""
 
     def __init__(self, out: Path):
         self.path = out / "timings.json"
@@ -154,6 +155,14 @@ class Timings:
     def add(self, key: str, seconds: float) -> None:
         self.data[key] = round(self.data.get(key, 0.0) + seconds, 2)
         atomic.write_json(self.path, self.data)
+
+    @contextlib.contextmanager
+    def timed(self, key: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.add(key, time.perf_counter() - start)
 
 
 # -- the stages ----------------------------------------------------------------------------------------
@@ -172,12 +181,11 @@ def ensure_dataset(config: ReproduceConfig, timings: Timings) -> Path:
                                "delete it to record it again, or use another --out")
         print(f"      reusing {path}")
         return path
-    t = time.perf_counter()
-    from mjdrive.agents.bc import PRESETS
+    from mjdrive.agents.bc_config import PRESETS
 
-    summary = record(config.task, config.demonstrations, path, seed=0, camera_size=config.camera_size,
-                     steer_noise=PRESETS[config.preset]["record_noise"])
-    timings.add("record", time.perf_counter() - t)
+    with timings.timed("record"):
+        summary = record(config.task, config.demonstrations, path, seed=0, camera_size=config.camera_size,
+                         steer_noise=PRESETS[config.preset]["record_noise"])
     print(f"      {summary['samples']} samples, {summary['size_mb']} MB, {summary['infractions']} infractions")
     return path
 
@@ -185,10 +193,8 @@ def ensure_dataset(config: ReproduceConfig, timings: Timings) -> Path:
 def train_bc_seed(config: ReproduceConfig, seed: int, timings: Timings) -> dict:
     from mjdrive.agents.bc import train_bc
 
-    t = time.perf_counter()
-    summary = train_bc(config.bc_config(seed))
-    timings.add(f"bc/seed{seed}", time.perf_counter() - t)
-    return summary
+    with timings.timed(f"bc/seed{seed}"):
+        return train_bc(config.bc_config(seed))
 
 
 def finished_interactions(run: Path) -> int:
@@ -207,9 +213,8 @@ def train_learner(config: ReproduceConfig, method: str, seed: int, timings: Timi
     if finished_interactions(Path(learner.out)) >= learner.interactions:
         print(f"      {method} seed {seed}: finished ({learner.interactions} interactions)")
         return
-    t = time.perf_counter()
-    train(learner)
-    timings.add(f"{method}/seed{seed}", time.perf_counter() - t)
+    with timings.timed(f"{method}/seed{seed}"):
+        train(learner)
 
 
 def agent_checkpoint(config: ReproduceConfig, method: str, seed: int) -> tuple[Path, str]:
@@ -250,10 +255,9 @@ def evaluate_agent(config: ReproduceConfig, method: str, seed: int, timings: Tim
             continue
         agent = agent or CheckpointAgent(ckpt, device="cpu")
         agent.name = f"{method} seed {seed}"
-        t = time.perf_counter()
-        results[kind] = evaluate(agent, s["tasks"], episodes=s["episodes"], seed=0, stochastic=s["stochastic"],
-                                 protocol=s["protocol"], out=out, resume=True)
-        timings.add(f"eval/{method}/seed{seed}", time.perf_counter() - t)
+        with timings.timed(f"eval/{method}/seed{seed}"):
+            results[kind] = evaluate(agent, s["tasks"], episodes=s["episodes"], seed=0, stochastic=s["stochastic"],
+                                     protocol=s["protocol"], out=out, resume=True)
     return {"checkpoint": str(ckpt), "at": at, **results}
 
 
