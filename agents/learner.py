@@ -82,8 +82,8 @@ class ExpertData:
         self.keys = [k for k in self.ds.keys() if camera is not None or k != "cameras"]
         self.n = self.ds.n_samples
         self.fingerprint = getattr(self.ds, "fingerprint", None) or str(Path(path).resolve())
-        per_sample = sum(int(np.prod(self.ds.f[f"observations/{k}"].shape[1:])) * self.ds.f[f"observations/{k}"].dtype.itemsize
-                         for k in self.keys)
+        # decoded bytes, not the stored shape: a JPEG-coded file stores one entry per 8 samples
+        per_sample = self.ds.sample_nbytes(self.keys)
         self.memory = None
         if per_sample * self.n <= memory_limit:
             obs, actions = self.ds.get(np.arange(self.n))

@@ -117,3 +117,23 @@ def test_an_old_gzip_file_recodes_to_a_new_one(recorded, tmp_path):
     np.testing.assert_array_equal(a[0]["cameras"], b[0]["cameras"])
     np.testing.assert_array_equal(a[1], b[1])
     np.testing.assert_array_equal(old.f["poses"][:], new.f["poses"][:])
+
+
+def test_the_learner_decides_memory_by_decoded_size_of_jpeg_files(recorded):
+    """A JPEG file stores one entry per 8 samples; its stored shape says nothing of the frames'
+    size in memory. The learner's choice between memory and disk uses the decoded size."""
+    from mjdrive.agents.learner import ExpertData
+
+    ds = DemoDataset(recorded["jpeg"])
+    camera, n = ds.camera_config, ds.n_samples
+    keys = ["cameras", "speed", "target", "command"]
+    decoded = ds.sample_nbytes(keys)
+    assert decoded == 3 * SIZE[1] * SIZE[0] * 3 + (1 + 2 + 6) * 4
+    assert ds.f["observations/cameras"].shape == (-(-n // 8),)  # what the stored shape would have suggested
+    fits = ExpertData(recorded["jpeg"], camera, memory_limit=decoded * n)
+    assert fits.memory is not None and fits.memory[0]["cameras"].nbytes == 3 * SIZE[1] * SIZE[0] * 3 * n
+    too_big = ExpertData(recorded["jpeg"], camera, memory_limit=decoded * n - 1)
+    assert too_big.memory is None
+    np.testing.assert_array_equal(too_big.sample(20, np.random.default_rng(3))[0]["cameras"],
+                                  fits.sample(20, np.random.default_rng(3))[0]["cameras"])
+
