@@ -21,7 +21,10 @@ log.jsonl, one JSON object per update:
     with eval_stochastic), policy_loss, value_loss, bc_loss, alpha (BC-GAIL), critic_loss, wasserstein,
     gradient_penalty, d_expert / d_policy (mean critic output on expert and policy samples),
     reward_mean (the reward PPO saw, after normalisation), interactions_per_s (this update, the
-    whole loop) and its split: env_s, inference_s, update_s, eval_s, other_s (seconds).
+    whole loop) and its split: env_s, inference_s, update_s, eval_s, other_s (seconds);
+    actor_restarts: the actors restarted during this update (Ray backend), each {actor, update,
+    command, episode_step, cause, pid, new_pid}; a restarted actor's whole rollout segment was
+    collected again from the segment's start, its half segment unused (agents/rollout.collect).
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ import torch
 from tqdm import tqdm
 
 from mjdrive import atomic
-from mjdrive.actors import ActorFailure, Actors, ActorSpec
+from mjdrive.actors import ActorFailure, ActorGroup, Actors, ActorSpec
 from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
 from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint, settings_difference, write_log
 from mjdrive.agents.device import resolve_device
@@ -48,7 +51,8 @@ from mjdrive.agents.ppo import PPOConfig, ppo_loss
 from mjdrive.agents.rollout import ReturnNormaliser, collect, gae, stack_obs
 
 # What may differ between a run and its resumption: the budget, and where the learner runs.
-RESUMABLE_CHANGES = ("interactions", "device")
+# Where the actors run may change too (the same seeds give the same rollouts on either backend).
+RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_cpus", "actor_gpus")
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
@@ -112,6 +116,18 @@ def actor_specs(config: PPOConfig) -> tuple[list[ActorSpec], ActorSpec]:
     if config.task == "random_route":
         kw["split"] = "eval"
     return train, ActorSpec(config.task, config.seed * 1000 + 999, kw)
+
+
+def make_actors(config: PPOConfig, specs: list[ActorSpec]) -> ActorGroup:
+    """The training actors on the chosen backend: the only place that tells the two apart. Ray
+    is imported only for --backend ray. The evaluator stays a local process beside the learner
+    on either backend: one actor, run between updates."""
+    if config.backend == "ray":
+        from mjdrive.ray_actors import RayActors
+
+        return RayActors(specs, timeout=config.actor_timeout, address=config.ray_address,
+                         num_cpus=config.actor_cpus, num_gpus=config.actor_gpus)
+    return Actors(specs, timeout=config.actor_timeout)
 
 
 # -- one PPO update ------------------------------------------------------------------------------
@@ -274,7 +290,7 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
                desc=f"train {config.algorithm} {config.task}", disable=not progress, smoothing=0.3)
     t_start = time.perf_counter() - wall
     try:
-        with Actors(train_specs, timeout=config.actor_timeout) as actors, \
+        with make_actors(config, train_specs) as actors, \
                 Actors([eval_spec], timeout=config.actor_timeout) as evaluator:
             obs = actors.set_state(actor_states) if actor_states else actors.reset()
             if actor_states is None:
@@ -325,6 +341,9 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
                     best = evaluation["paper_score"]
                     save_checkpoint(out / "best.pt", payload(best_only=True))
                 actor_states = actors.get_state()
+                # this update's restarts: those in its rollout (their columns re-collected) and one in
+                # the snapshot just taken (re-collected in the next rollout)
+                entry["actor_restarts"] = [{**r, "update": updates} for r in actors.pop_restarts()]
                 if evaluation:
                     plot_curve(log + [entry], out / "curve.png", title)
                     write_training_rrd(out / "train.rrd", config.task, evals)

@@ -17,6 +17,7 @@ from mjdrive.errors import UsageError
 PER_TASK = {"short_route": dict(timesteps_per_update=2400, minibatch_size=300)}
 LONG = dict(timesteps_per_update=7200, minibatch_size=900)
 EVAL_PROTOCOLS = ("paper", "leaderboard")
+BACKENDS = ("local", "ray")
 PRESETS = {
     "fast": (96, 54),  # the smallest 16:9 input with room for 4 stride-2 convolutions; minutes on a CPU
     "paper": (256, 144),  # the paper's cameras
@@ -83,6 +84,17 @@ class PPOConfig:
     """paper: the evaluation episode ends at the first mistake; leaderboard: CARLA's rules."""
     actor_timeout: float = 120.0
     """Seconds without an answer after which an actor counts as hung."""
+    backend: str = "local"
+    """Where the actors run: local (processes on this machine) or ray (Ray actors on this machine or a
+    cluster, restarted when they die; pip install "mjdrive[ray]"; see docs/scaling.md)."""
+    ray_address: str = ""
+    """Ray cluster to join with --backend ray (e.g. HEAD_IP:6379); empty: RAY_ADDRESS if set, else a
+    local Ray on this machine's cores."""
+    actor_cpus: float = 0.0
+    """CPUs each Ray actor reserves; 0: one on a cluster, this machine's cores shared among the actors on
+    a local Ray."""
+    actor_gpus: float = 0.0
+    """GPU share each Ray actor reserves to render its cameras on (EGL on the GPU); 0: render on the CPU."""
 
     def resolved(self) -> "PPOConfig":
         """A copy with the task's Table I values filled in, checked."""
@@ -111,6 +123,14 @@ class PPOConfig:
             raise UsageError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
         if self.eval_every < 0:
             raise UsageError(f"eval_every must be >= 0, got {self.eval_every}")
+        if self.backend not in BACKENDS:
+            raise UsageError(f"backend must be local or ray, got {self.backend!r}")
+        if self.backend == "local" and (self.ray_address or self.actor_cpus or self.actor_gpus):
+            raise UsageError("--ray-address, --actor-cpus and --actor-gpus place Ray actors: add --backend ray")
+        for name in ("actor_cpus", "actor_gpus"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v < 0:
+                raise UsageError(f"{name} must be a finite number >= 0, got {v}")
         if self.eval_protocol not in EVAL_PROTOCOLS:
             raise UsageError(f"eval_protocol must be paper or leaderboard, got {self.eval_protocol!r}")
 

@@ -33,6 +33,8 @@ class Rollout:
     episodes: list  # summaries of the episodes that ended in this rollout
     env_time: float = 0.0  # seconds spent waiting on the actors
     inference_time: float = 0.0  # seconds in the policy's forward passes
+    restarts: list = dataclasses.field(default_factory=list)  # records of actors restarted meanwhile
+    recollected: list = dataclasses.field(default_factory=list)  # their columns, collected again
 
     @property
     def n_steps(self) -> int:
@@ -63,45 +65,79 @@ def values_of(policy, obs: dict, device) -> np.ndarray:
 
 def collect(actors, policy, obs: list[dict], n_steps: int, generator: torch.Generator, device="cpu"):
     """Step every actor `n_steps` times with actions sampled from `policy` (batched over the
-    actors in one forward pass). Returns (rollout, observations to continue from)."""
+    actors in one forward pass). Returns (rollout, observations to continue from).
+
+    An actor that its backend restarted during the segment (`StepResult.restarted`: its process
+    died, Ray started it again and put it back to the snapshot of this segment's start) leaves
+    the lock step; when the others are done, its whole column is collected again from that
+    snapshot, alone, with the same (unchanged) policy. Its half segment is dropped, rewards,
+    episodes and all, never mixed with the new one. Re-collecting rather than dropping the
+    column keeps the rollout T x N, so the per-actor return normaliser, GAE, the minibatch sizes
+    and the interaction count stay as they are; it costs one actor's T steps once."""
     n = len(actors)
     first = stack_obs(obs)
     buf = {k: np.empty((n_steps, n) + v.shape[1:], dtype=v.dtype) for k, v in first.items()}
     actions = np.empty((n_steps, n, 2), dtype=np.float32)
     log_probs, values, rewards, trunc_values = (np.zeros((n_steps, n), dtype=np.float32) for _ in range(4))
     dones = np.zeros((n_steps, n), dtype=bool)
-    episodes, env_time, inference_time = [], 0.0, 0.0
-    current = first
+    last_values = np.zeros(n, dtype=np.float32)
+    episodes = [[] for _ in range(n)]  # per actor, so that a re-collected column drops its own
+    end_obs, restarts, recollected = list(obs), [], []
+    timing = {"env": 0.0, "inference": 0.0}
     policy.eval()
-    for t in range(n_steps):
-        for k, v in current.items():
-            buf[k][t] = v
+
+    def segment(columns: list[int], start: list[dict]) -> dict:
+        """Steps 0..n_steps-1 of `columns` in lock step from `start`; returns {actor: observation
+        to start again from} for the actors restarted meanwhile."""
+        live, current, redo = list(columns), stack_obs(start), {}
+        for t in range(n_steps):
+            for k, v in current.items():
+                buf[k][t, live] = v
+            t0 = time.perf_counter()
+            a, lp, v = _policy_step(policy, current, device, generator)
+            t1 = time.perf_counter()
+            results = actors.step(a, which=live)
+            t2 = time.perf_counter()
+            timing["env"] += t2 - t1
+            actions[t, live], log_probs[t, live], values[t, live] = a, lp, v
+            truncated, kept = [], []
+            for i, r in zip(live, results):
+                if r.restarted is not None:  # its half segment goes: it starts again from r.observation
+                    redo[i] = r.observation
+                    restarts.append(r.restarted)
+                    episodes[i] = []
+                    rewards[:, i], dones[:, i], trunc_values[:, i] = 0.0, False, 0.0
+                    continue
+                kept.append((i, r))
+                rewards[t, i] = r.reward
+                dones[t, i] = r.terminated or r.truncated
+                if r.truncated:
+                    truncated.append(i)
+                if r.episode is not None:
+                    episodes[i].append({**r.episode, "actor": i, "step": t})
+            if truncated:
+                trunc_values[t, truncated] = values_of(policy, stack_obs([r.final_observation for i, r in kept
+                                                                          if i in truncated]), device)
+            live = [i for i, _ in kept]
+            for i, r in kept:
+                end_obs[i] = r.observation
+            timing["inference"] += (t1 - t0) + (time.perf_counter() - t2)
+            if not live:
+                return redo
+            current = stack_obs([r.observation for _, r in kept])
         t0 = time.perf_counter()
-        a, lp, v = _policy_step(policy, current, device, generator)
-        t1 = time.perf_counter()
-        results = actors.step(a)
-        t2 = time.perf_counter()
-        env_time += t2 - t1
-        actions[t], log_probs[t], values[t] = a, lp, v
-        truncated = []
-        for i, r in enumerate(results):
-            rewards[t, i] = r.reward
-            dones[t, i] = r.terminated or r.truncated
-            if r.truncated:
-                truncated.append(i)
-            if r.episode is not None:
-                episodes.append({**r.episode, "actor": i, "step": t})
-        if truncated:
-            trunc_values[t, truncated] = values_of(policy, stack_obs([results[i].final_observation
-                                                                       for i in truncated]), device)
-        obs = [r.observation for r in results]
-        current = stack_obs(obs)
-        inference_time += (t1 - t0) + (time.perf_counter() - t2)
-    t0 = time.perf_counter()
-    last_values = values_of(policy, current, device)
-    inference_time += time.perf_counter() - t0
-    return Rollout(buf, actions, log_probs, values, rewards, dones, trunc_values, last_values, episodes,
-                   env_time, inference_time), obs
+        last_values[live] = values_of(policy, current, device)
+        timing["inference"] += time.perf_counter() - t0
+        return redo
+
+    redo = segment(list(range(n)), list(obs))
+    while redo:  # an actor restarted during a re-collection starts its column once more
+        columns = sorted(redo)
+        recollected += columns
+        redo = segment(columns, [redo[i] for i in columns])
+    ordered = sorted((e for per_actor in episodes for e in per_actor), key=lambda e: (e["step"], e["actor"]))
+    return Rollout(buf, actions, log_probs, values, rewards, dones, trunc_values, last_values, ordered,
+                   timing["env"], timing["inference"], restarts, recollected), end_obs
 
 
 def gae(rewards, values, dones, trunc_values, last_values, gamma: float, lam: float):

@@ -13,6 +13,9 @@ agent blocked) also sends the observation it ended in, for the learner to bootst
 
 An actor that dies, raises or stops answering raises `ActorFailure` in the learner, naming the
 actor, what it was doing and the state of its episode; the other actors are shut down.
+
+`ActorGroup` is the interface the learner drives; `Actors` (here) and `mjdrive.ray_actors.RayActors`
+(Ray actors, restarted when they die) implement it, both answering through one `TaskHandler`.
 """
 
 from __future__ import annotations
@@ -53,6 +56,10 @@ class StepResult:
     truncated: bool
     final_observation: dict | None = None
     episode: dict | None = None  # summary of the episode that ended at this step
+    # set instead of a step's answer when the backend restarted this actor (RayActors): the actor
+    # was put back to its last get_state/set_state snapshot, `observation` is that snapshot's
+    # observation, and the value is the restart's record (actor, command, cause, pids)
+    restarted: dict | None = None
 
 
 class ActorFailure(MjdriveError, RuntimeError):
@@ -84,48 +91,100 @@ def _position(env) -> list:
     return [round(float(v), 2) for v in world.position[:2]] if world is not None else []
 
 
+class TaskHandler:
+    """One actor's task and its answers to the commands, shared by both backends (a process of
+    `Actors` here, a Ray actor in `mjdrive.ray_actors`), so that both answer bit for bit alike.
+    Built inside the actor's own process: the task opens its GL context there."""
+
+    def __init__(self, spec: ActorSpec):
+        import mjdrive.tasks  # in the actor: the environment chose the GL backend before this import
+
+        self.env = mjdrive.tasks.load(spec.task, seed=spec.seed, **spec.task_kwargs)
+        self.evaluation = spec.task_kwargs.get("mode", "evaluation") == "evaluation"
+
+    def handle(self, cmd: str, arg):
+        env = self.env
+        if cmd == "reset":
+            return dict(env.reset().observation)
+        if cmd == "step":
+            ts = env.step(arg)
+            reply = StepResult(dict(ts.observation), float(ts.reward), False, False)
+            if ts.last():
+                reply.terminated = ts.discount == 0.0
+                reply.truncated = not reply.terminated
+                reply.episode = episode_summary(env, with_trajectory=self.evaluation)
+                if reply.truncated:
+                    reply.final_observation = reply.observation
+                if not self.evaluation:
+                    reply.observation = dict(env.reset().observation)
+            return reply
+        if cmd == "get_state":
+            return env.get_state()
+        if cmd == "set_state":
+            return dict(env.set_state(arg).observation)
+        raise UsageError(f"unknown actor command {cmd!r}")
+
+    def answer(self, cmd: str, arg) -> tuple:
+        """("ok", reply, position) or ("error", traceback text, position): a task error goes back
+        to the learner with the actor's state instead of ending the actor."""
+        try:
+            return ("ok", self.handle(cmd, arg), _position(self.env))
+        except Exception as exc:
+            return ("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}", _position(self.env))
+
+
 def _serve(conn, spec: ActorSpec, env_vars: dict):
     """The actor process: build the task, then answer commands until told to close."""
     os.environ.update(env_vars)
-    import mjdrive.tasks  # after the environment: it chooses the GL backend
-
-    env = mjdrive.tasks.load(spec.task, seed=spec.seed, **spec.task_kwargs)
-    evaluation = spec.task_kwargs.get("mode", "evaluation") == "evaluation"
+    handler = TaskHandler(spec)
     conn.send(("ready", os.getpid()))
     while True:
         cmd, arg = conn.recv()
-        try:
-            if cmd == "close":
-                break
-            if cmd == "reset":
-                reply = dict(env.reset().observation)
-            elif cmd == "step":
-                ts = env.step(arg)
-                reply = StepResult(dict(ts.observation), float(ts.reward), False, False)
-                if ts.last():
-                    reply.terminated = ts.discount == 0.0
-                    reply.truncated = not reply.terminated
-                    reply.episode = episode_summary(env, with_trajectory=evaluation)
-                    if reply.truncated:
-                        reply.final_observation = reply.observation
-                    if not evaluation:
-                        reply.observation = dict(env.reset().observation)
-            elif cmd == "get_state":
-                reply = env.get_state()
-            elif cmd == "set_state":
-                reply = dict(env.set_state(arg).observation)
-            else:
-                raise UsageError(f"unknown actor command {cmd!r}")
-            conn.send(("ok", reply, _position(env)))
-        except Exception as exc:  # reported to the learner with the actor's state
-            conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}", _position(env)))
+        if cmd == "close":
+            break
+        conn.send(handler.answer(cmd, arg))
 
 
 def _exit_cause(code) -> str:
     return f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
 
 
-class Actors:
+def worker_env(env_vars: dict | None = None) -> dict:
+    """The environment an actor starts with: the renderer the learner chose (MuJoCo reads
+    MUJOCO_GL once, at import, so it must be set before the actor imports anything) and the
+    project's settings."""
+    names = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "MUJOCO_EGL_DEVICE_ID", "MJDRIVE_GL_REQUESTED")
+    env = {**DEFAULT_ENV, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    env.update({k: os.environ[k] for k in names if k in os.environ})
+    return {**env, **(env_vars or {})}
+
+
+class ActorGroup:
+    """What a learner needs from its actors, whichever backend runs them: `len()`, `pids`,
+    `reset(which)`, `step(actions, which) -> [StepResult]`, `get_state()`, `set_state(states)`,
+    `pop_restarts()`, `close()`, and use as a context manager. `Actors` runs them as local
+    processes; `mjdrive.ray_actors.RayActors` as Ray actors that Ray restarts when they die."""
+
+    specs: list
+
+    def __len__(self):
+        return len(self.specs)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def pop_restarts(self) -> list[dict]:
+        """Restarts since the last call (none here: a local actor that dies stops the run)."""
+        return []
+
+    def close(self):
+        raise NotImplementedError
+
+
+class Actors(ActorGroup):
     """N actor processes stepped in lock step. Use as a context manager, or call close()."""
 
     def __init__(self, specs: list[ActorSpec], timeout: float = 120.0, env_vars: dict | None = None):
@@ -133,7 +192,7 @@ class Actors:
         self.specs = list(specs)
         self.timeout = timeout
         self.state = [{"task": s.task, "command": "start", "episode_step": 0} for s in self.specs]
-        env = {**DEFAULT_ENV, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **(env_vars or {})}
+        env = worker_env(env_vars)
         self.conns, self.processes, self.pids = [], [], []
         try:
             for i, spec in enumerate(self.specs):
@@ -148,15 +207,6 @@ class Actors:
         except BaseException:
             self.close()
             raise
-
-    def __len__(self):
-        return len(self.specs)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     # -- transport -----------------------------------------------------------------------------
     def _receive(self, i: int, what: str, timeout: float | None = None):

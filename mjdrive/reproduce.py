@@ -71,6 +71,10 @@ class ReproduceConfig:
     """Held-out random routes each agent drives (0: skip)."""
     timesteps_per_update: int = 0
     """Environment steps per update; 0: Table I's 2,400 (short) / 7,200 (long)."""
+    backend: str = "local"
+    """Where the GAIL / BC-GAIL actors run: local (processes) or ray (Ray actors; docs/scaling.md)."""
+    ray_address: str = ""
+    """Ray cluster to join with --backend ray; empty: RAY_ADDRESS if set, else a local Ray."""
 
     def resolved(self) -> "ReproduceConfig":
         out = dataclasses.replace(self, methods=tuple(self.methods),
@@ -108,7 +112,8 @@ class ReproduceConfig:
         cls = {"gail": GAILConfig, "bcgail": BCGAILConfig}[method]
         return cls(task=self.task, out=str(run_dir(self, method, seed)), dataset=str(dataset_path(self)),
                    preset=self.preset, actors=self.actors, interactions=self.interactions, seed=seed,
-                   device=self.device, timesteps_per_update=self.timesteps_per_update).resolved()
+                   device=self.device, timesteps_per_update=self.timesteps_per_update, backend=self.backend,
+                   ray_address=self.ray_address).resolved()
 
     def bc_config(self, seed: int):
         from mjdrive.agents.bc import BCConfig
