@@ -25,7 +25,7 @@ def cmd_record(args) -> int:
 
     check_output_file(args.out)
     summary = record(args.task, args.episodes, args.out, seed=args.seed, camera_size=(args.width, args.height),
-                     cameras=not args.no_cameras, steer_noise=args.noise)
+                     cameras=not args.no_cameras, steer_noise=args.noise, codec=args.codec, quality=args.quality)
     print(f"recorded {summary['episodes']} episodes, {summary['samples']} samples, "
           f"{summary['size_mb']} MB, {summary['infractions']} infractions -> {summary['path']}")
     if summary["infractions"]:
@@ -50,6 +50,22 @@ def add_subcommands(sub) -> None:
     p.add_argument("--height", type=camera_dim, default=144, help="camera image height [default: 144]")
     p.add_argument("--noise", type=nonneg_float, default=0.01, help="std of the expert's steering noise")
     p.add_argument("--no-cameras", action="store_true", help="state only (no images)")
+    import argparse
+
+    from mjdrive.dataset import DEFAULT_QUALITY
+
+    def jpeg_quality(text: str) -> int:  # refused here, before the first episode is driven
+        value = positive_int(text)
+        if value > 95:
+            raise argparse.ArgumentTypeError(f"{value} must be from 1 to 95 (Pillow's JPEG quality scale)")
+        return value
+
+    p.add_argument("--codec", choices=("jpeg", "zstd"), default=None,
+                   help="how camera images are stored: jpeg (lossy, ~19 KB a sample at 256x144) or zstd "
+                        "(lossless Zstandard, ~59 KB at 256x144, ~14 KB at 96x54) [default: jpeg from 256x144 "
+                        "up, zstd below]")
+    p.add_argument("--quality", type=jpeg_quality, default=DEFAULT_QUALITY,
+                   help=f"JPEG quality, 1-95 (jpeg only) [default: {DEFAULT_QUALITY}]")
     p.set_defaults(func=cmd_record)
     add_more_subcommands(sub)
     add_train_subcommands(sub)
