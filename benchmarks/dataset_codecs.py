@@ -9,7 +9,8 @@ them back in chunk-aligned slices as the loader does. Reported per codec: KB per
 bytes / samples, so HDF5 overhead included), compression ratio against raw, encode and decode
 samples/s, whether the round trip is exact, and the size extrapolated to a long-route recording
 (--long-route-samples, 50,900 in the 10-episode fast-preset recording). Decode figures are one
-core's; the machine may be shared, so compare codecs within one run.
+core's, read with HDF5's chunk cache off, in wall time and (in brackets) per CPU-second of this
+process, which a loaded machine changes less; compare codecs within one run.
 """
 
 from __future__ import annotations
@@ -139,16 +140,18 @@ def measure(name, codec, frames, tmpdir) -> dict:
         write(f, frames)
     enc_s = time.perf_counter() - t
     size = os.path.getsize(path)
-    best, back = float("inf"), None
-    with h5py.File(path, "r") as f:
-        for _ in range(3):  # best of 3: the machine is shared
-            t = time.perf_counter()
+    best, best_cpu, back = float("inf"), float("inf"), None
+    for _ in range(3):  # best of 3: the machine is shared
+        # HDF5's chunk cache off and the file reopened: the repeats must decode, not find the
+        # chunks cached (96 samples at 96x54 fit in the 8 MiB cache)
+        with h5py.File(path, "r", rdcc_nbytes=0) as f:
+            t, c = time.perf_counter(), time.process_time()
             back = np.concatenate([read(f, a, min(a + 128, len(frames))) for a in range(0, len(frames), 128)])
-            best = min(best, time.perf_counter() - t)
+            best, best_cpu = min(best, time.perf_counter() - t), min(best_cpu, time.process_time() - c)
     path.unlink()
     n = len(frames)
     return {"codec": name, "kb_per_sample": size / n / 1e3, "ratio": frames[0].nbytes * n / size,
-            "encode_per_s": n / enc_s, "decode_per_s": n / best, "exact": bool(np.array_equal(back, frames)),
+            "encode_per_s": n / enc_s, "decode_per_s": n / best, "decode_cpu_per_s": n / best_cpu, "exact": bool(np.array_equal(back, frames)),
             "mean_abs_err": float(np.abs(back.astype(np.int16) - frames).mean())}
 
 
@@ -171,7 +174,8 @@ def main(argv=None):
     if unknown:
         sys.exit(f"unknown codec(s) {unknown}; choose from {list(table)}")
     print(f"{args.dataset}: {len(frames)} samples of {frames.shape[1:]} ({frames[0].nbytes / 1e3:.1f} KB raw each)")
-    print(f"| codec | KB/sample | ratio | encode samples/s | decode samples/s | exact | long route ({args.long_route_samples} samples) |")
+    print(f"| codec | KB/sample | ratio | encode samples/s | decode samples/s (per CPU-second) | exact | "
+          f"long route ({args.long_route_samples} samples) |")
     print("| --- | ---: | ---: | ---: | ---: | --- | ---: |")
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
@@ -179,7 +183,7 @@ def main(argv=None):
             long_mb = r["kb_per_sample"] * args.long_route_samples / 1e3
             exact = "yes" if r["exact"] else f"no (mean abs err {r['mean_abs_err']:.2f})"
             print(f"| {name} | {r['kb_per_sample']:.1f} | {r['ratio']:.1f} | {r['encode_per_s']:.0f} | "
-                  f"{r['decode_per_s']:.0f} | {exact} | {long_mb:,.0f} MB |", flush=True)
+                  f"{r['decode_per_s']:.0f} ({r['decode_cpu_per_s']:.0f}) | {exact} | {long_mb:,.0f} MB |", flush=True)
 
 
 if __name__ == "__main__":

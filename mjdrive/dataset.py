@@ -64,7 +64,7 @@ def default_codec(width: int, height: int) -> str:
     frames): from the paper's 256x144 up, JPEG at quality 70, ~19 KB a sample, which puts a
     10-episode 2.5 km route under 1 GB (no lossless codec measured comes near: Zstandard ~59 KB,
     WebP lossless ~51 KB, gzip 69 KB); below, lossless Zstandard, which at 96x54 takes about
-    what gzip took (14 KB a sample) but decodes ~3.5x faster than gzip and than JPEG, and keeps
+    what gzip took (14 KB a sample) but decodes ~2.5x faster than gzip and than JPEG, and keeps
     the frames the policy will see at test time exact."""
     return "jpeg" if width * height >= 256 * 144 else "zstd"
 
@@ -119,7 +119,9 @@ def decode_chunk(data: np.ndarray, frame_shape) -> np.ndarray:
 
     v, h, w, c = (int(x) for x in frame_shape)
     H, W = _pad16(h), _pad16(w)
-    tile = np.asarray(Image.open(io.BytesIO(data.tobytes())).convert("RGB"))
+    image = Image.open(io.BytesIO(data.tobytes()))
+    # convert() copies even an RGB image, which doubled the decode time (measured at 256x144)
+    tile = np.asarray(image if image.mode == "RGB" else image.convert("RGB"))
     if tile.shape[1] != v * W or tile.shape[0] % H:
         raise ValueError(f"a {tile.shape[1]}x{tile.shape[0]} JPEG does not hold {v} views of {w}x{h}")
     return tile.reshape(-1, H, v, W, c).transpose(0, 2, 1, 3, 4)[:, :, :h, :w]
@@ -389,7 +391,11 @@ class DemoDataset:
                 import hdf5plugin  # noqa: F401  registers the Zstandard filter with HDF5
             except ImportError:
                 raise DatasetError(f"{self.path} is compressed with Zstandard: pip install hdf5plugin") from None
-        self._decoded = (None, None)  # (chunk index, frames): the last JPEG chunk decoded
+        # decoded camera chunks that a batch used only part of, by chunk index (oldest first): the
+        # rest of such a chunk is usually the next batch's start
+        self._chunks: dict[int, np.ndarray] = {}
+        self._scratch = None  # a reused buffer for HDF5 chunk reads (fresh arrays cost page faults)
+        self._layout: dict = {}  # facts of the file read once: h5py group and attr lookups cost ~0.3 ms
         self._small: dict[str, np.ndarray] = {}  # the non-image arrays, read whole on first use
         self._dsets: dict = {}  # h5py lookups by name cost ~1 ms each: done once
         self.episode_start = self.f["episodes/start"][:]
@@ -439,25 +445,70 @@ class DemoDataset:
             self._dsets[name] = self.f[name]
         return self._dsets[name]
 
-    def _read_jpeg(self, a: int, b: int) -> np.ndarray:
+    @property
+    def camera_chunk(self) -> int:
+        """Samples per stored camera chunk: the unit the file decodes in (8 as mjdrive writes)."""
+        if "chunk" not in self._layout:
+            d = self._dset("observations/cameras")
+            self._layout.update(chunk=self._per_chunk if self.jpeg else (d.chunks[0] if d.chunks else CHUNK),
+                                jpeg=self.jpeg, frame_shape=self.frame_shape, keys=self.keys())
+        return self._layout["chunk"]
+
+    def _damaged(self, lo: int, hi: int, exc) -> DatasetError:
+        return DatasetError(f"{self.path} is damaged: samples {lo}..{hi - 1} of /observations/cameras cannot be "
+                            f"read ({exc}); record it again with `mjdrive record` (or copy it again if it was "
+                            f"transferred)")
+
+    def _read_chunk(self, c: int, into=None) -> np.ndarray:
+        """Chunk c's frames decoded (written to `into` when given). Whole chunks only: HDF5
+        decodes a whole chunk for any part of it read, and its chunk cache (1 MiB in HDF5 1.14,
+        8 MiB in 2.0) is no help over a 2.4 GB dataset, so the per-block reads this replaced
+        decoded most chunks twice when episode starts fell off the chunk grid."""
         d = self._dset("observations/cameras")
-        per = self._per_chunk
-        parts = []
-        for c in range(a // per, (b - 1) // per + 1) if b > a else ():
-            if self._decoded[0] != c:  # consecutive runs often share a chunk: decode it once
-                try:
-                    frames = decode_chunk(d[c], self.frame_shape)
-                except (OSError, ValueError) as exc:
-                    lo, hi = c * per, min(self.n_samples, (c + 1) * per)
-                    raise DatasetError(f"{self.path} is damaged: samples {lo}..{hi - 1} of /observations/cameras "
-                                       f"cannot be read ({exc}); record it again with `mjdrive record` (or copy it "
-                                       f"again if it was transferred)") from None
-                self._decoded = (c, frames)
-            frames = self._decoded[1]
-            parts.append(frames[max(a - c * per, 0):min(b - c * per, len(frames))])
-        if not parts:
-            return np.zeros((0,) + self.frame_shape, dtype=np.uint8)
-        return np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
+        per = self.camera_chunk
+        lo, hi = c * per, min(self.n_samples, (c + 1) * per)
+        try:
+            if self._layout["jpeg"]:
+                frames = decode_chunk(d[c], self._layout["frame_shape"])
+                if len(frames) != hi - lo:
+                    raise ValueError(f"chunk {c} holds {len(frames)} samples, not {hi - lo}")
+                if into is not None:
+                    into[...] = frames
+                return frames
+            if into is None:
+                if self._scratch is None:
+                    self._scratch = np.empty((per,) + d.shape[1:], dtype=d.dtype)
+                into = self._scratch[:hi - lo]
+            d.read_direct(into, np.s_[lo:hi], np.s_[0:hi - lo])
+            return into
+        except (OSError, ValueError) as exc:
+            raise self._damaged(lo, hi, exc) from None
+
+    def _read_cameras(self, idx: np.ndarray) -> np.ndarray:
+        """Frames of sorted sample indices (repeats allowed): each chunk they touch decoded once,
+        straight into the result when all of it is wanted."""
+        per = self.camera_chunk
+        out = np.empty((len(idx),) + self._layout["frame_shape"], dtype=np.uint8)
+        chunk = idx // per
+        bounds = np.flatnonzero(np.diff(chunk)) + 1
+        for p0, p1 in zip(np.r_[0, bounds], np.r_[bounds, len(idx)]):
+            c = int(chunk[p0])
+            rows = idx[p0:p1] - c * per
+            whole = p1 - p0 == min(per, self.n_samples - c * per) and rows[-1] - rows[0] == p1 - p0 - 1
+            if c in self._chunks:
+                out[p0:p1] = self._chunks[c][rows]
+            elif whole:
+                self._read_chunk(c, into=out[p0:p1])
+            else:
+                frames = self._read_chunk(c)
+                out[p0:p1] = frames[rows]
+                self._chunks[c] = frames.copy() if frames.base is self._scratch else frames
+                while len(self._chunks) > 4:  # a batch leaves one, or a few at a split's edges
+                    del self._chunks[next(iter(self._chunks))]
+        return out
+
+    def _read_jpeg(self, a: int, b: int) -> np.ndarray:
+        return self._read_cameras(np.arange(a, b))
 
     def _legacy_fingerprint(self) -> str:
         h = hashlib.sha256()
@@ -509,37 +560,41 @@ class DemoDataset:
         return self.episode_indices(np.sort(order[n_val:])), self.episode_indices(np.sort(order[:n_val]))
 
     def get(self, indices) -> tuple[dict, np.ndarray]:
-        """(observations, actions) of sorted sample indices."""
-        idx = np.sort(np.asarray(indices))
-        # h5py's point selection re-reads compressed chunks per element; contiguous slices
-        # decompress each chunk once
-        breaks = np.flatnonzero(np.diff(idx) != 1) + 1
-        runs = [(int(r[0]), int(r[-1]) + 1) for r in np.split(idx, breaks) if len(r)]
+        """(observations, actions) of sample indices, in sorted order (repeats kept)."""
+        idx = np.sort(np.asarray(indices, dtype=np.int64).reshape(-1))
+        if len(idx) and (idx[0] < 0 or idx[-1] >= self.n_samples):
+            raise IndexError(f"sample indices must lie in 0..{self.n_samples - 1} ({self.path} holds "
+                             f"{self.n_samples} samples), got {idx[0] if idx[0] < 0 else idx[-1]}")
+        if "keys" not in self._layout:
+            self._layout["keys"] = self.keys()
 
         def read(name):
-            if name != "observations/cameras":
-                # the small arrays (11 floats a sample) are read once: per-run h5py reads cost
-                # ~1 ms each, which made them, not the images, the loader's bottleneck
-                if name not in self._small:
-                    self._small[name] = self._read(name, 0, self.n_samples)
-                return self._small[name][idx]
-            if not runs:
-                return self._read(name, 0, 0)
-            return np.concatenate([self._read(name, a, b) for a, b in runs])
+            if name == "observations/cameras":
+                return self._read_cameras(idx)
+            # the small arrays (11 floats a sample) are read once: per-run h5py reads cost
+            # ~1 ms each, which made them, not the images, the loader's bottleneck
+            if name not in self._small:
+                self._small[name] = self._read(name, 0, self.n_samples)
+            return self._small[name][idx]
 
-        return {k: read(f"observations/{k}") for k in self.keys()}, read("actions")
+        return {k: read(f"observations/{k}") for k in self._layout["keys"]}, read("actions")
 
     def batches(self, indices, batch_size: int = 128, shuffle: bool = True, seed: int = 0):
-        """Yield (observations, actions) batches over `indices`. Shuffling is by chunk-aligned
-        blocks so that each compressed chunk is read once per epoch."""
-        indices = np.asarray(indices)
-        blocks = [indices[i:i + CHUNK] for i in range(0, len(indices), CHUNK)]
-        if shuffle:
-            rng = np.random.default_rng(seed)
-            blocks = [blocks[i] for i in rng.permutation(len(blocks))]
-        per = max(1, batch_size // CHUNK)
-        for i in range(0, len(blocks), per):
-            yield self.get(np.concatenate(blocks[i:i + per]))
+        """Yield (observations, actions) batches of `batch_size` over `indices`. Shuffling moves
+        whole stored chunks (the indices of one chunk stay together), so each chunk is decoded
+        about once an epoch wherever the split's episodes begin."""
+        if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+            raise ValueError(f"batch_size must be a whole number of at least 1, got {batch_size!r}")
+        indices = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if shuffle and len(indices):
+            per = self.camera_chunk if "cameras" in self.keys() else CHUNK
+            chunk = indices // per
+            bounds = np.flatnonzero(np.diff(chunk)) + 1
+            groups = np.split(indices, bounds)
+            order = np.random.default_rng(seed).permutation(len(groups))
+            indices = np.concatenate([groups[i] for i in order])
+        for i in range(0, len(indices), batch_size):
+            yield self.get(indices[i:i + batch_size])
 
     def close(self):
         self.f.close()
