@@ -137,3 +137,37 @@ def test_the_learner_decides_memory_by_decoded_size_of_jpeg_files(recorded):
     np.testing.assert_array_equal(too_big.sample(20, np.random.default_rng(3))[0]["cameras"],
                                   fits.sample(20, np.random.default_rng(3))[0]["cameras"])
 
+
+def test_batches_decode_each_chunk_about_once_off_the_chunk_grid(recorded):
+    """A split whose episodes start off the 8-sample grid (as long recordings' do): batches of
+    exactly batch_size, every index once, and each stored chunk decoded about once an epoch (the
+    per-block reads before decoded most chunks twice). Repeated indices read the same rows."""
+
+    class Counting(DemoDataset):
+        decoded = 0
+
+        def _read_chunk(self, c, into=None):
+            self.decoded += 1
+            return super()._read_chunk(c, into)
+
+    for codec, path in recorded.items():
+        ds = Counting(path)
+        n = ds.n_samples
+        full_obs, full_actions = ds.get(np.arange(n))
+        idx = np.r_[3:n // 2 - 5, n // 2 + 2:n - 1]  # two runs, neither on the grid
+        ds.decoded = 0
+        sizes, seen = [], []
+        for obs, actions in ds.batches(idx, batch_size=50, seed=4):
+            sizes.append(len(actions))
+            assert obs["cameras"].shape == (len(actions), 3, SIZE[1], SIZE[0], 3)
+            seen.append(actions)
+        assert sizes[:-1] == [50] * (len(sizes) - 1) and sum(sizes) == len(idx), codec
+        np.testing.assert_array_equal(np.sort(np.concatenate(seen), axis=0), np.sort(full_actions[idx], axis=0))
+        touched = len(np.unique(idx // 8))
+        assert ds.decoded <= touched + 2, (codec, ds.decoded, touched)
+        rep = np.array([n - 1, 5, 5, 6, 17, 17, 17, 0])
+        obs, actions = ds.get(rep)
+        np.testing.assert_array_equal(obs["cameras"], full_obs["cameras"][np.sort(rep)])
+        np.testing.assert_array_equal(actions, full_actions[np.sort(rep)])
+        with pytest.raises(IndexError, match=f"0..{n - 1}"):
+            ds.get([n])
