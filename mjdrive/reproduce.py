@@ -71,6 +71,9 @@ class ReproduceConfig:
     """Held-out random routes each agent drives (0: skip)."""
     timesteps_per_update: int = 0
     """Environment steps per update; 0: Table I's 2,400 (short) / 7,200 (long)."""
+    train: bool = True
+    """--no-train: record and train nothing; evaluate the runs that have finished their budget and
+    report them, with the unfinished ones listed at their progress (an interim report)."""
     backend: str = "local"
     """Where the GAIL / BC-GAIL actors run: local (processes) or ray (Ray actors; docs/scaling.md)."""
     ray_address: str = ""
@@ -222,6 +225,14 @@ def train_learner(config: ReproduceConfig, method: str, seed: int, timings: Timi
         train(learner)
 
 
+def run_finished(config: ReproduceConfig, method: str, seed: int) -> bool:
+    run = run_dir(config, method, seed)
+    if method == "bc":
+        log = run / "log.jsonl"
+        return (run / "best.pt").exists() and log.exists() and len(log.read_text().splitlines()) >= config.bc_epochs
+    return finished_interactions(run) >= config.interactions
+
+
 def agent_checkpoint(config: ReproduceConfig, method: str, seed: int) -> tuple[Path, str]:
     """The final policy of a run, and a label of how far it trained (a folder name)."""
     run = run_dir(config, method, seed)
@@ -289,6 +300,8 @@ def reproduce(config: ReproduceConfig) -> dict:
     learners = [m for m in config.methods if m != "bc"]
     stages = 1 + ("bc" in config.methods) + len(learners) + 2
     step = iter(range(1, stages + 1))
+    if not config.train:
+        return report_finished(config, timings)
     print(f"[{next(step)}/{stages}] {config.demonstrations} expert demonstrations on {config.task} "
           f"({config.camera_size[0]}x{config.camera_size[1]} cameras)", flush=True)
     ensure_dataset(config, timings)
@@ -306,6 +319,24 @@ def reproduce(config: ReproduceConfig) -> dict:
           "random routes", flush=True)
     evaluations = {m: [evaluate_agent(config, m, s, timings) for s in range(config.seeds)] for m in config.methods}
     print(f"[{next(step)}/{stages}] results, report and figures", flush=True)
+    results = collect_results(config, evaluations, timings.data, machine())
+    atomic.write_json(out / "results.json", results)
+    write_report(config, results)
+    return results
+
+
+def report_finished(config: ReproduceConfig, timings: Timings) -> dict:
+    """--no-train: evaluate what has finished, report everything at its progress."""
+    from mjdrive.reproduce_report import collect_results, write_report
+
+    out = Path(config.out)
+    runs = [(m, s) for m in config.methods for s in range(config.seeds)]
+    done = [(m, s) for m, s in runs if run_finished(config, m, s)]
+    print(f"[1/2] evaluation of the {len(done)} finished run(s) of {len(runs)} (no training)", flush=True)
+    evaluations = {m: [evaluate_agent(config, m, s, timings) if (m, s) in done else None
+                       for s in range(config.seeds)] for m in config.methods}
+    print("[2/2] results, report and figures (interim)" if len(done) < len(runs) else "[2/2] results, report and figures",
+          flush=True)
     results = collect_results(config, evaluations, timings.data, machine())
     atomic.write_json(out / "results.json", results)
     write_report(config, results)

@@ -78,7 +78,8 @@ def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> 
     for method, per_seed in evaluations.items():
         for seed, ev in enumerate(per_seed):
             log = read_log(run_dir(config, method, seed)) if method != "bc" else []
-            run = {"method": method, "seed": seed, "checkpoint": ev["checkpoint"], "trained": ev["at"],
+            run = {"method": method, "seed": seed, "finished": ev is not None,
+                   "checkpoint": ev["checkpoint"] if ev else None, "trained": ev["at"] if ev else None,
                    "train_wall_time_s": (round(log[-1]["wall_time"], 1) if log
                                          else timings.get(f"{method}/seed{seed}")),
                    "interactions": log[-1]["interactions"] if log else 0,
@@ -86,13 +87,15 @@ def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> 
                    "best_training_eval": max((e["eval_score"] for e in log if e.get("eval_score") is not None),
                                              default=None)}
             for kind in ("deterministic", "stochastic", "generalisation"):
-                run[kind] = pooled([ev[kind]]) if kind in ev else None
+                run[kind] = pooled([ev[kind]]) if ev and kind in ev else None
             runs.append(run)
-        mine = [r for r in runs if r["method"] == method]
+        mine = [r for r in runs if r["method"] == method and r["finished"]]
         reached = [r["first_full_route"] for r in mine if r["first_full_route"]]
+        finished = [ev for ev in per_seed if ev is not None]
         methods[method] = {
-            kind: pooled([ev[kind] for ev in per_seed if kind in ev]) for kind in
+            kind: pooled([ev[kind] for ev in finished if kind in ev]) for kind in
             ("deterministic", "stochastic", "generalisation")}
+        methods[method]["runs_finished"] = len(finished)
         methods[method]["first_full_route"] = {
             "reached": len(reached), "of": len(mine),
             "interactions": _stat(r["interactions"] for r in reached),
@@ -102,7 +105,8 @@ def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> 
             "interactions": config.interactions, "actors": config.actors, "device": config.device,
             "demonstrations": config.demonstrations, "mjdrive_version": mjdrive.__version__,
             "git_commit": git_commit(), "machine": machine, "timings_s": timings,
-            "total_time_s": round(sum(timings.values()), 1), "paper": paper, "summary": methods, "runs": runs}
+            "total_time_s": round(sum(timings.values()), 1), "complete": all(r["finished"] for r in runs),
+            "paper": paper, "summary": methods, "runs": runs}
 
 
 # -- the report ------------------------------------------------------------------------------------
@@ -136,7 +140,9 @@ def main_table(results: dict) -> list[str]:
                      f"{_minutes(f['wall_time_s']['mean'])}")
         else:
             first = f"0/{f['of']} within {results['interactions']:,}"
-        rows.append(f"| {NAMES[m]} | {_paper(p['deterministic'][m])} | {ms(s['deterministic'] and s['deterministic']['paper_score'])} "
+        name = NAMES[m] if s["runs_finished"] == len([r for r in results["runs"] if r["method"] == m]) else \
+            f"{NAMES[m]} ({s['runs_finished']} finished run(s))"
+        rows.append(f"| {name} | {_paper(p['deterministic'][m])} | {ms(s['deterministic'] and s['deterministic']['paper_score'])} "
                     f"| {_paper(p['stochastic'][m])} | {ms(s['stochastic'] and s['stochastic']['paper_score'])} "
                     f"| {first} | {_paper(p['wall_clock'][m])} |")
     return rows
@@ -175,7 +181,8 @@ def runs_table(results: dict) -> list[str]:
         f = r["first_full_route"]
         first = f"{f['interactions']:,} ({_minutes(f['wall_time_s'])})" if f else "–"
         best = "–" if r["best_training_eval"] is None else str(r["best_training_eval"])
-        rows.append(f"| {NAMES[r['method']]} | {r['seed']} | {r['trained']} | {r['interactions']:,} "
+        trained = r["trained"] or "in progress"
+        rows.append(f"| {NAMES[r['method']]} | {r['seed']} | {trained} | {r['interactions']:,} "
                     f"| {_minutes(r['train_wall_time_s'])} | {best} "
                     f"| {ms(r['deterministic'] and r['deterministic']['paper_score'])} "
                     f"| {ms(r['stochastic'] and r['stochastic']['paper_score'])} | {first} |")
@@ -196,6 +203,9 @@ def write_report(config, results: dict) -> list[Path]:
              f"{results['demonstrations']} expert demonstrations; GAIL / BC-GAIL budget "
              f"{results['interactions']:,} interactions per run; time spent over all sittings "
              f"{results['total_time_s'] / 60:.1f} min.", "",
+             *([f"**Interim report**: {sum(r['finished'] for r in results['runs'])} of {len(results['runs'])} runs have "
+                "finished their budget; the tables hold those, the curves every run so far. The same command "
+                "continues the experiment.", ""] if not results["complete"] else []),
              "Scores are the paper's (dense points crossed before the first mistake), mean ± std pooled over seeds "
              "and evaluation episodes of each final policy from the route start; n/r: the paper does not report it.",
              "", "## The paper's table, and ours", "", *main_table(results), "",
@@ -237,10 +247,11 @@ def curves_png(config, results: dict, path: Path) -> Path:
             series = [s for s in series if len(s[0])]
             if not series:
                 continue
-            n = min(len(s[0]) for s in series)  # seeds share the update grid; a shorter run bounds it
-            x = series[0][0][:n]
-            ys = np.stack([s[1][:n] for s in series])
-            mean, std = ys.mean(0), ys.std(0)
+            # seeds share the update grid; at each update, the seeds that have reached it
+            n = max(len(s[0]) for s in series)
+            x = next(s[0] for s in series if len(s[0]) == n)
+            ys = [np.array([s[1][k] for s in series if len(s[1]) > k]) for k in range(n)]
+            mean, std = np.array([y.mean() for y in ys]), np.array([y.std() for y in ys])
             ax.plot(x, mean, color=colours[method], label=f"{NAMES[method]} ({len(series)} seed(s))")
             ax.fill_between(x, mean - std, mean + std, color=colours[method], alpha=0.2, lw=0)
         bc = results["summary"].get("bc", {}).get(kind)

@@ -44,6 +44,13 @@ def test_reproduce_resumes_after_a_kill_and_its_report_matches_its_results(tmp_p
     bc_mtime = bc_checkpoint.stat().st_mtime_ns
     assert len(_log(run)) == 1 and not (out / "results.json").exists()
 
+    # an interim report of what has finished, training nothing
+    r = _run(args + ["--no-train"], timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    interim = json.loads((out / "results.json").read_text())
+    assert not interim["complete"] and [r["finished"] for r in interim["runs"]] == [True, False]
+    assert "Interim report" in (out / "report.md").read_text() and len(_log(run)) == 1
+
     r = _run(args)
     assert r.returncode == 0, r.stderr[-3000:]
     assert bc_checkpoint.stat().st_mtime_ns == bc_mtime, "finished BC was trained again"
@@ -52,6 +59,7 @@ def test_reproduce_resumes_after_a_kill_and_its_report_matches_its_results(tmp_p
         assert f"wrote {out / name}" in r.stdout and (out / name).stat().st_size > 0
 
     results = json.loads((out / "results.json").read_text())  # strict JSON
+    assert results["complete"]
     assert results["schema"] == "mjdrive-reproduction/1" and results["methods"] == ["bc", "bcgail"]
     runs = {r["method"]: r for r in results["runs"]}
     assert runs["bcgail"]["interactions"] == 800 and runs["bcgail"]["trained"] == "interactions800"
