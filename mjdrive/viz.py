@@ -25,17 +25,19 @@ VIEWS = ("left", "center", "right")
 
 
 def _blueprint(camera_groups=(), bounds=None, agents=()):
-    """The default layout: the 3-D view framing the routes driven (eye south of and above their
-    bounding box, looking at its centre; the town stays around as context), the signals beside
-    it, and one tab per camera group (agent and image size) with its three views in a row."""
+    """The default layout: the 3-D view framing the routes driven (eye high above their bounding
+    box, a little south, looking at its centre; the town stays around as context), the signals
+    beside it, and one tab per camera group (agent and image size) with its three views in a row."""
     import rerun.blueprint as rrb
 
     eye = None
     if bounds is not None:
         lo, hi = bounds
         centre = (lo + hi) / 2
-        d = max(float(np.max(hi - lo)), 40.0)
-        eye = rrb.EyeControls3D(position=[centre[0], centre[1] - 0.9 * d, 0.9 * d],
+        d = max(float(np.max(hi - lo)), 40.0) + 40.0  # a 20 m margin each side
+        # nearly top-down: from 45 degrees (seen in the viewer) the buildings beside the road hid
+        # most of the route and the car
+        eye = rrb.EyeControls3D(position=[centre[0], centre[1] - 0.25 * d, 1.2 * d],
                                 look_target=[centre[0], centre[1], 0.0], eye_up=[0, 0, 1])
     top = rrb.Horizontal(rrb.Spatial3DView(origin="world", name="route", eye_controls=eye),
                          rrb.TimeSeriesView(origin="plots", name="signals"), column_shares=[3, 2])
