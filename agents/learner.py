@@ -49,6 +49,7 @@ from mjdrive.agents.gail import GAILConfig
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.agents.ppo import PPOConfig, ppo_loss
 from mjdrive.agents.rollout import ReturnNormaliser, collect, gae, stack_obs
+from mjdrive.errors import MjdriveError, UsageError
 
 # What may differ between a run and its resumption: the budget, and where the learner runs.
 # Where the actors run may change too (the same seeds give the same rollouts on either backend).
@@ -56,7 +57,7 @@ RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
-class TrainingDiverged(RuntimeError):
+class TrainingDiverged(MjdriveError, RuntimeError):
     """A loss became non-finite; last.pt still holds the last good update."""
 
 
@@ -80,7 +81,7 @@ class ExpertData:
         if camera is not None:
             if have is None or _as_json(have) != _as_json(camera):
                 size = None if have is None else f"{have['width']}x{have['height']}"
-                raise ValueError(f"{path} has cameras {size}, the policy reads {camera['width']}x{camera['height']}: "
+                raise UsageError(f"{path} has cameras {size}, the policy reads {camera['width']}x{camera['height']}: "
                                  f"record the dataset with --width {camera['width']} --height {camera['height']} "
                                  f"or pick the matching --preset")
         self.keys = [k for k in self.ds.keys() if camera is not None or k != "cameras"]
@@ -212,10 +213,10 @@ def _check_resume(ck: dict, config, fingerprint) -> None:
     diff = settings_difference(ck["config"], now, [k for k in now if k not in RESUMABLE_CHANGES])
     if diff:
         named = "; ".join(diff)
-        raise ValueError(f"{config.out}/last.pt was trained with other settings ({named}); resume with the "
+        raise UsageError(f"{config.out}/last.pt was trained with other settings ({named}); resume with the "
                          f"same settings, or train into another --out")
     if ck.get("dataset_fingerprint") != fingerprint:
-        raise ValueError(f"{config.dataset} is not the dataset {config.out}/last.pt was trained on (its content "
+        raise UsageError(f"{config.dataset} is not the dataset {config.out}/last.pt was trained on (its content "
                          "differs); use the original file or another --out")
 
 
@@ -263,7 +264,7 @@ def train(config: PPOConfig, progress: bool = True) -> dict:
     elif config.init:
         init = load_checkpoint(config.init, device)
         if _as_json(init.get("camera")) != _as_json(camera):
-            raise ValueError(f"{config.init} reads cameras {init.get('camera')}, this run {camera}: pick the "
+            raise UsageError(f"{config.init} reads cameras {init.get('camera')}, this run {camera}: pick the "
                              "matching --preset")
         policy.load_state_dict(init["policy"])
         print(f"initialised the policy from {config.init}", flush=True)

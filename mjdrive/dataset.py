@@ -50,6 +50,7 @@ import numpy as np
 
 import mjdrive
 from mjdrive.atomic import check_output_file
+from mjdrive.errors import MissingFileError, UsageError
 
 FORMAT, VERSION = "mjdrive-demos", 2
 READABLE_VERSIONS = (1, 2)
@@ -69,7 +70,7 @@ def default_codec(width: int, height: int) -> str:
     return "jpeg" if width * height >= 256 * 144 else "zstd"
 
 
-class DatasetError(ValueError):
+class DatasetError(UsageError):
     """A dataset file that cannot be used as asked; the message names the fix."""
 
 
@@ -123,7 +124,7 @@ def decode_chunk(data: np.ndarray, frame_shape) -> np.ndarray:
     # convert() copies even an RGB image, which doubled the decode time (measured at 256x144)
     tile = np.asarray(image if image.mode == "RGB" else image.convert("RGB"))
     if tile.shape[1] != v * W or tile.shape[0] % H:
-        raise ValueError(f"a {tile.shape[1]}x{tile.shape[0]} JPEG does not hold {v} views of {w}x{h}")
+        raise UsageError(f"a {tile.shape[1]}x{tile.shape[0]} JPEG does not hold {v} views of {w}x{h}")
     return tile.reshape(-1, H, v, W, c).transpose(0, 2, 1, 3, 4)[:, :, :h, :w]
 
 
@@ -246,9 +247,9 @@ class DatasetWriter:
 
 def check_codec(codec: str | None, quality: int = DEFAULT_QUALITY) -> None:
     if codec is not None and codec not in CODECS:
-        raise ValueError(f"camera codec must be one of {', '.join(CODECS[:2])} (gzip: the old layout), got {codec!r}")
+        raise UsageError(f"camera codec must be one of {', '.join(CODECS[:2])} (gzip: the old layout), got {codec!r}")
     if isinstance(quality, bool) or not isinstance(quality, (int, np.integer)) or not 1 <= quality <= 95:
-        raise ValueError(f"JPEG quality must be a whole number from 1 to 95, got {quality!r}")
+        raise UsageError(f"JPEG quality must be a whole number from 1 to 95, got {quality!r}")
 
 
 def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144), cameras: bool = True,
@@ -258,9 +259,9 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
     images stored with `codec` ("jpeg" at `quality`, or "zstd", lossless; default
     `default_codec(w, h)`)."""
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
-        raise ValueError(f"episodes must be a whole number of at least 1, got {episodes!r}")
+        raise UsageError(f"episodes must be a whole number of at least 1, got {episodes!r}")
     if not (isinstance(steer_noise, (int, float)) and math.isfinite(steer_noise) and steer_noise >= 0):
-        raise ValueError(f"steer_noise must be a finite number >= 0, got {steer_noise!r}")
+        raise UsageError(f"steer_noise must be a finite number >= 0, got {steer_noise!r}")
     # checked before recording: a path that cannot take the file would lose the whole recording
     check_output_file(out)
     check_codec(codec, quality)
@@ -357,7 +358,7 @@ class DemoDataset:
         if not self.path.exists():
             partial = self.path.with_name(self.path.name + ".partial")
             hint = " (an interrupted recording left a .partial file; record again)" if partial.exists() else ""
-            raise FileNotFoundError(f"no dataset at {self.path}{hint}")
+            raise MissingFileError(f"no dataset at {self.path}{hint}")
         try:
             self.f = h5py.File(self.path, "r")
         except OSError as exc:
