@@ -74,6 +74,9 @@ class ReproduceConfig:
     train: bool = True
     """--no-train: record and train nothing; evaluate the runs that have finished their budget and
     report them, with the unfinished ones listed at their progress (an interim report)."""
+    evaluate: bool = True
+    """--no-evaluate (with --no-train): run no evaluation either; report the evaluations already
+    complete on disk."""
     backend: str = "local"
     """Where the GAIL / BC-GAIL actors run: local (processes) or ray (Ray actors; docs/scaling.md)."""
     ray_address: str = ""
@@ -98,6 +101,8 @@ class ReproduceConfig:
         for name in ("seeds", "interactions", "actors", "demonstrations", "bc_epochs", "eval_episodes"):
             if getattr(self, name) < 1:
                 raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if not self.evaluate and self.train:
+            raise UsageError("--no-evaluate goes with --no-train (a training sitting evaluates what it trained)")
         if self.generalisation_routes < 0 or self.bc_samples_per_epoch < 0 or self.timesteps_per_update < 0:
             raise UsageError("generalisation_routes, bc_samples_per_epoch and timesteps_per_update must be >= 0")
 
@@ -253,7 +258,8 @@ def evaluation_settings(config: ReproduceConfig, kind: str) -> dict:
 
 
 def evaluate_agent(config: ReproduceConfig, method: str, seed: int, timings: Timings) -> dict:
-    """The three evaluations of one agent's final policy; each reused when complete."""
+    """The three evaluations of one agent's final policy; each reused when complete (with
+    `evaluate` off, only those)."""
     from mjdrive.agents.checkpoint import CheckpointAgent
     from mjdrive.evaluate import evaluate
 
@@ -268,6 +274,8 @@ def evaluate_agent(config: ReproduceConfig, method: str, seed: int, timings: Tim
         done = _read_json(out / "results.json")
         if done and done.get("complete") and done.get("episodes_per_task") == s["episodes"]:
             results[kind] = done
+            continue
+        if not config.evaluate:
             continue
         agent = agent or CheckpointAgent(ckpt, device="cpu")
         agent.name = f"{method} seed {seed}"
@@ -332,7 +340,8 @@ def report_finished(config: ReproduceConfig, timings: Timings) -> dict:
     out = Path(config.out)
     runs = [(m, s) for m in config.methods for s in range(config.seeds)]
     done = [(m, s) for m, s in runs if run_finished(config, m, s)]
-    print(f"[1/2] evaluation of the {len(done)} finished run(s) of {len(runs)} (no training)", flush=True)
+    print(f"[1/2] evaluation of the {len(done)} finished run(s) of {len(runs)} (no training"
+          f"{'' if config.evaluate else ', complete evaluations on disk only'})", flush=True)
     evaluations = {m: [evaluate_agent(config, m, s, timings) if (m, s) in done else None
                        for s in range(config.seeds)] for m in config.methods}
     print("[2/2] results, report and figures (interim)" if len(done) < len(runs) else "[2/2] results, report and figures",

@@ -105,7 +105,8 @@ def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> 
             "interactions": config.interactions, "actors": config.actors, "device": config.device,
             "demonstrations": config.demonstrations, "mjdrive_version": mjdrive.__version__,
             "git_commit": git_commit(), "machine": machine, "timings_s": timings,
-            "total_time_s": round(sum(timings.values()), 1), "complete": all(r["finished"] for r in runs),
+            "total_time_s": round(sum(timings.values()), 1),
+            "complete": all(r["finished"] and r["deterministic"] is not None for r in runs),
             "paper": paper, "summary": methods, "runs": runs}
 
 
@@ -204,8 +205,9 @@ def write_report(config, results: dict) -> list[Path]:
              f"{results['interactions']:,} interactions per run; time spent over all sittings "
              f"{results['total_time_s'] / 60:.1f} min.", "",
              *([f"**Interim report**: {sum(r['finished'] for r in results['runs'])} of {len(results['runs'])} runs have "
-                "finished their budget; the tables hold those, the curves every run so far. The same command "
-                "continues the experiment.", ""] if not results["complete"] else []),
+                f"finished their budget and {sum(r['deterministic'] is not None for r in results['runs'])} have been "
+                "evaluated; the tables hold the evaluated ones (– where none is), the curves every run so far. The "
+                "same command continues the experiment.", ""] if not results["complete"] else []),
              "Scores are the paper's (dense points crossed before the first mistake), mean ± std pooled over seeds "
              "and evaluation episodes of each final policy from the route start; n/r: the paper does not report it.",
              "", "## The paper's table, and ours", "", *main_table(results), "",

@@ -102,6 +102,7 @@ def test_reproduce_resumes_after_a_kill_and_its_report_matches_its_results(tmp_p
     (["reproduce", "short_route", "--out", "{out}", "--preset", "state"], "invalid choice: 'state'"),
     (["reproduce", "short_route", "--out", "{out}", "--device", "tpu"], "tpu"),
     (["reproduce", "short_route", "--out", "{file}"], "is an existing file"),
+    (["reproduce", "short_route", "--out", "{out}", "--no-evaluate"], "--no-evaluate goes with --no-train"),
 ])
 def test_bad_reproduce_arguments_are_refused_before_any_work(tmp_path, args, message):
     (tmp_path / "file").write_text("x")
