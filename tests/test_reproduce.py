@@ -126,11 +126,12 @@ def test_report_tables_are_formatted_from_the_results(tmp_path):
     assert p["paper_score"] == {"mean": pytest.approx(46.67, abs=0.01), "std": pytest.approx(24.94, abs=0.01), "n": 3}
     assert p["paper_score_seed_means"] == [60.0, 20.0]
     assert p["infractions_per_km"] == pytest.approx(3 / 0.175, abs=1e-3)
-    summary = {"deterministic": p, "stochastic": None, "generalisation": p,
+    summary = {"deterministic": p, "stochastic": None, "generalisation": p, "runs_finished": 2,
                "first_full_route": {"reached": 1, "of": 2, "interactions": {"mean": 4800, "std": 0, "n": 1},
                                     "wall_time_s": {"mean": 120.0, "std": 0, "n": 1}}}
     results = {"paper": {"max": 80, "deterministic": {"gail": 80.0}, "stochastic": {"gail": None},
-                         "wall_clock": {"gail": "~3 h"}}, "summary": {"gail": summary}, "interactions": 9600}
+                         "wall_clock": {"gail": "~3 h"}}, "summary": {"gail": summary}, "interactions": 9600,
+               "runs": [{"method": "gail"}, {"method": "gail"}]}
     row = main_table(results)[2]
     assert row == (f"| GAIL | 80.0 | {ms(p['paper_score'])} | n/r | – | 1/2: 4800 ± 0 interactions, 2.0 min | ~3 h |")
     assert re.search(r"\| GAIL \| deterministic \| 58\.3 ± 31\.2 \| 0\.69 ± 0\.24 \|", leaderboard_table(results)[2])
