@@ -19,6 +19,19 @@ def _wrote(*paths) -> None:
         print(f"wrote {p}")
 
 
+def report_written(paths) -> int:
+    """Print `wrote P` for each promised file that exists and name the missing ones; the exit
+    status: 1 if any is missing (finished work is still listed), else 0."""
+    missing = [p for p in paths if not Path(p).exists()]
+    for p in paths:
+        if Path(p).exists():
+            print(f"wrote {p}")
+    if missing:
+        print(f"error: missing {', '.join(map(str, missing))}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def cmd_record(args) -> int:
     from mjdrive.atomic import check_output_file
     from mjdrive.dataset import record

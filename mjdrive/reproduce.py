@@ -392,11 +392,6 @@ def cmd_reproduce(args) -> int:
     from mjdrive.reproduce_report import main_table
 
     print("\n".join(main_table(results)))
-    missing = [p for p in promised if not p.exists()]
-    for p in promised:
-        if p.exists():
-            print(f"wrote {p}")
-    if missing:
-        print(f"error: missing {', '.join(map(str, missing))}", flush=True)
-        return 1
-    return 0
+    from mjdrive.commands import report_written
+
+    return report_written(promised)

@@ -7,11 +7,11 @@ configs are torch-free, so `mjdrive --help` does not import torch.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from mjdrive import atomic
 from mjdrive.cli_config import add_config_arguments, config_from_args
+from mjdrive.commands import report_written
 
 HELP = {
     "ppo": "PPO on the task's dense reward (points crossed): a baseline and a check of PPO",
@@ -50,14 +50,7 @@ def cmd_train_rl(args) -> int:
         promised += [out / "best.pt", out / "curve.png", out / "train.rrd"]
     print(f"{summary['updates']} updates, {summary['interactions']} interactions in {summary['wall_time'] / 60:.1f} min; "
           f"best deterministic evaluation {summary['best_eval']}")
-    missing = [p for p in promised if not p.exists()]
-    for p in promised:
-        if p.exists():
-            print(f"wrote {p}")
-    if missing:
-        print(f"error: missing {', '.join(map(str, missing))}", file=sys.stderr)
-        return 1
-    return 0
+    return report_written(promised)
 
 
 def add_rl_parsers(algo) -> None:

@@ -82,8 +82,6 @@ def world_xml(spec: TownSpec, cameras: CameraConfig, quality: RenderQuality, nam
     return build_world_xml(spec, cameras, quality, name, visuals)
 
 
-_cached_xml = world_xml  # the former private name
-
 
 @functools.lru_cache(maxsize=4)
 def compiled_model(xml: str):

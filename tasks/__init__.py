@@ -104,8 +104,6 @@ def road_network(town: str = DOMAIN) -> RoadNetwork:
     return RoadNetwork(get_town(town))
 
 
-_network = road_network  # the former private name
-
 
 def make_task_environment(route_or_fn, seed=None, config: TaskConfig = TaskConfig(), town: str = DOMAIN):
     """A RouteEnvironment following one route, or a route drawn per episode by route_fn(random_state)."""

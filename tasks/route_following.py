@@ -101,7 +101,7 @@ class RouteTask(base.Task):
         return compiled_model(self.render_xml)
 
     def _bind(self, physics):
-        if self.world is None or self.world is not physics.car:
+        if self.world is not physics.car:
             self.world = physics.car
             if self.cameras is not None:
                 if self.rig is not None:
