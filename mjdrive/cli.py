@@ -71,7 +71,7 @@ def cmd_tasks(args) -> int:
 
     suite = mjdrive.tasks.SUITE
     print(json.dumps({"dm_control": [list(pair) for pair in mjdrive.tasks.ALL_TASKS],
-                      "tags": {tag: list(suite.tagged(tag)) for tag in ("paper", "generalisation")},
+                      "tags": {tag: list(suite.tagged(tag)) for tag in ("paper", "generalisation", "traffic")},
                       "gymnasium": list(IDS)}, indent=2))
     return 0
 

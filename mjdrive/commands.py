@@ -104,7 +104,11 @@ def cmd_evaluate(args) -> int:
 
     # every argument is checked before the first episode, so a typo in the last task name
     # does not cost the episodes of the first
-    tasks = check_tasks(args.task)
+    nocrash = args.protocol == "nocrash"
+    if nocrash and args.task is not None:
+        raise UsageError("--task cannot be used with --protocol nocrash: NoCrash drives its own tasks (held-out "
+                         "random routes in town02 at three traffic levels); drop --task")
+    tasks = None if nocrash else check_tasks(args.task or ["short_route"])
     out = check_output_dir(Path(args.out))
     if args.rrd:
         check_output_file(args.rrd, "--rrd")
@@ -117,8 +121,15 @@ def cmd_evaluate(args) -> int:
     agent = load_agent(args.agent)
     logger = _logger(args)
     try:
-        results = evaluate(agent, tasks, episodes=args.episodes, seed=args.seed, stochastic=args.stochastic,
-                           logger=logger, protocol=args.protocol, out=out, resume=args.resume)
+        if nocrash:
+            from mjdrive import nocrash as nc
+
+            results = nc.nocrash(agent, episodes=args.episodes or nc.DEFAULT_EPISODES, seed=args.seed,
+                                 stochastic=args.stochastic, logger=logger, out=out, resume=args.resume)
+        else:
+            results = evaluate(agent, tasks, episodes=args.episodes or 10, seed=args.seed,
+                               stochastic=args.stochastic, logger=logger, protocol=args.protocol, out=out,
+                               resume=args.resume)
     except (AgentCallError, AgentError) as exc:
         n = len(_read_json(results_path).get("episodes", [])) if results_path.exists() else 0
         print(f"mjdrive evaluate: error: {exc}", file=sys.stderr)
@@ -129,10 +140,17 @@ def cmd_evaluate(args) -> int:
         if logger is not None:
             logger.log_error_map()
             logger.close()
-    png = error_map_png(road_network("town01"), [dict(e, agent=results["agent"]) for e in results["episodes"]],
-                        out / "error_map.png", title="trajectories and infractions",
-                        task=", ".join(results["tasks"]))
-    print(format_table(results))
+    if nocrash:
+        # one colour per traffic level
+        png = error_map_png(road_network(nc.TOWN), [dict(e, agent=e["level"]) for e in results["episodes"]],
+                            out / "error_map.png", title=f"NoCrash in {nc.TOWN}: trajectories and infractions",
+                            task=results["agent"])
+        print(nc.format_table(results))
+    else:
+        png = error_map_png(road_network("town01"), [dict(e, agent=results["agent"]) for e in results["episodes"]],
+                            out / "error_map.png", title="trajectories and infractions",
+                            task=", ".join(results["tasks"]))
+        print(format_table(results))
     _wrote(results_path, png, *([args.rrd] if args.rrd else []))
     return 0
 
@@ -185,13 +203,18 @@ def _rerun_args(p):
 def add_more_subcommands(sub) -> None:
     p = sub.add_parser("evaluate", help="leaderboard-style evaluation of an agent")
     p.add_argument("--agent", required=True, help="'expert', a .pt checkpoint or a Python file with an agent class")
-    p.add_argument("--task", nargs="+", default=["short_route"],
-                   help=f"task(s) to drive: {', '.join(_task_names())} [default: short_route]")
-    p.add_argument("--episodes", type=positive_int, default=10, help="episodes per task")
+    p.add_argument("--task", nargs="+", default=None,
+                   help=f"task(s) to drive: {', '.join(_task_names())} [default: short_route]; "
+                        f"not with --protocol nocrash, which picks its own")
+    p.add_argument("--episodes", type=positive_int, default=None,
+                   help="episodes per task [default: 10]; with --protocol nocrash, routes per traffic level "
+                        "[default: 20, each held-out route once; 40: each under both unseen lightings]")
     p.add_argument("--seed", type=nonneg_int, default=0, help="episode k uses seed SEED+k [default: 0]")
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
-    p.add_argument("--protocol", choices=["leaderboard", "paper"], default="leaderboard",
-                   help="leaderboard: CARLA rules, drive on after collisions/invasions; paper: end at the first")
+    p.add_argument("--protocol", choices=["leaderboard", "paper", "nocrash"], default="leaderboard",
+                   help="leaderboard: CARLA rules, drive on after collisions/invasions; paper: end at the first; "
+                        "nocrash: CARLA's NoCrash, held-out routes in town02 under unseen lighting with empty, "
+                        "regular (15) and dense (70) traffic, success rate per level (mjdrive/nocrash.py)")
     p.add_argument("--out", required=True, help="folder for results.json, error_map.png (and error.log)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted or failed run in --out after its finished episodes")

@@ -8,14 +8,18 @@ Agent protocol (CARLA leaderboard style), for a user's Python file:
         def act(self, observation) -> action   # observation dict as in the tasks; [steer, throttle]
 
 The file either sets `AGENT = MyAgent` or defines exactly one class with `setup`, `reset` and
-`act`. Optional attributes: `name` (agent id in the results) and `camera_size` ((w, h) the agent
-wants; None for state-only agents).
+`act`. Optional attributes: `name` (agent id in the results), `camera_size` ((w, h) the agent
+wants; None for state-only agents) and `brake` (True: act returns [steer, throttle, brake];
+protocols that choose the action space, such as nocrash, turn the task's brake on for it; the
+tasks' own setting applies elsewhere).
 
 results.json schema (version 1), every field written:
 
     {"schema": "mjdrive-results/1", "agent": id, "mjdrive_version", "git_commit" (null outside git),
      "stochastic": bool (sampled actions / expert steering noise), "seed": int (episode k of every
-     task has seed SEED + k: the expert's noise, the route draws), "protocol": "leaderboard" | "paper",
+     task has seed SEED + k: the expert's noise, the route draws), "protocol": "leaderboard" | "paper"
+     | "nocrash" (CARLA's NoCrash: its own tasks, extra episode fields and a "nocrash" section,
+     documented in mjdrive/nocrash.py),
      "tasks": [names], "episodes_per_task": int,
      "complete": bool (false while running or after a failure),
      "error": null | {agent, task, episode, call, exception, message, log},
@@ -32,6 +36,8 @@ km of route completed floored at 1 m (mjdrive.scoring.MIN_KM), in the episode an
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import importlib.util
 import inspect
 import json
@@ -65,6 +71,7 @@ class ExpertAgent:
 
     name = "expert"
     camera_size = None
+    brake = True  # it brakes when the task has the brake action, and drives without it too
 
     def setup(self, config):
         from mjdrive.expert import ExpertConfig
@@ -250,7 +257,15 @@ def summarize(results: dict) -> dict:
 RESUME_KEYS = ("agent", "tasks", "episodes_per_task", "seed", "stochastic", "protocol")
 
 
-def _resume_from(path: Path, fresh: dict) -> dict:
+def check_episodes(episodes) -> int:
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+        raise UsageError(f"episodes must be a whole number of at least 1, got {episodes!r}")
+    return int(episodes)
+
+
+def _resume_from(path: Path, fresh: dict, same=None) -> dict:
+    """`fresh` with the finished episodes of the run in `path`, which must have been run with the
+    same RESUME_KEYS settings and the same `same(results)` (a protocol's own settings)."""
     try:
         old = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
@@ -258,6 +273,8 @@ def _resume_from(path: Path, fresh: dict) -> dict:
     if old.get("schema") != SCHEMA:
         raise UsageError(f"cannot resume from {path}: not an mjdrive results file; use another --out")
     diff = [f"{k}: {old.get(k)!r} there, {fresh[k]!r} now" for k in RESUME_KEYS if old.get(k) != fresh[k]]
+    if same is not None and not diff and same(old) != same(fresh):
+        diff = [f"{old.get('protocol')} settings: {same(old)!r} there, {same(fresh)!r} now"]
     if diff:
         raise UsageError(f"cannot resume {path}: it was run with other settings ({'; '.join(diff)}); "
                          f"rerun with the same settings, or use another --out")
@@ -265,74 +282,88 @@ def _resume_from(path: Path, fresh: dict) -> dict:
     return fresh
 
 
-def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool = False, logger=None,
-             progress: bool = True, protocol: str = "leaderboard", out=None, resume: bool = False) -> dict:
-    """Evaluate from the route start. protocol 'leaderboard' (default) follows CARLA: collisions
-    and lane invasions are penalised but the drive goes on; 'paper' ends at the first mistake.
-    The paper score (points before the first infraction) is the same under both.
+def new_results(agent, *, tasks, episodes: int, seed: int, stochastic: bool, protocol: str) -> dict:
+    """The results dict of a run that has not driven yet (schema in the module docstring)."""
+    return {"schema": SCHEMA, "agent": agent_name(agent), "mjdrive_version": mjdrive.__version__,
+            "git_commit": git_commit(), "stochastic": stochastic, "seed": seed, "protocol": protocol,
+            "tasks": list(tasks), "episodes_per_task": int(episodes), "complete": False, "error": None,
+            "episodes": [], "global": {}}
 
-    With `out`, OUT/results.json is rewritten (atomically) after every episode with
-    "complete": false until the last one; an agent that fails leaves the finished episodes, an
-    "error" entry (agent, task, episode, call, exception) and OUT/error.log (the traceback), and
-    `resume=True` continues after the finished episodes (same agent and settings only).
-    Episode k of a task starts from the same state whether run fresh or resumed; an agent's
-    own random state is not restored."""
-    import mjdrive.tasks
-    from mjdrive.tasks import PROTOCOLS
-    from tqdm import tqdm
 
-    tasks = check_tasks(tasks)
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
-        raise UsageError(f"episodes must be a whole number of at least 1, got {episodes!r}")
-    if protocol not in PROTOCOLS:
-        raise UsageError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}")
-    out = None if out is None else check_output_dir(out)
-    name = agent_name(agent)
-    results = {"schema": SCHEMA, "agent": name, "mjdrive_version": mjdrive.__version__,
-               "git_commit": git_commit(), "stochastic": stochastic, "seed": seed, "protocol": protocol,
-               "tasks": tasks, "episodes_per_task": int(episodes), "complete": False, "error": None,
-               "episodes": [], "global": {}}
-    if resume and out is not None and (out / "results.json").exists():
-        results = _resume_from(out / "results.json", results)
-    done = {(e["task"], e["episode"]) for e in results["episodes"]}
+def camera_size_for(agent, logger=None):
+    """The (w, h) an agent's cameras render at, None for a state-only agent (cameras off)."""
     cam = getattr(agent, "camera_size", (256, 144))
     if logger is not None and cam is None:
         cam = (256, 144)  # the recording shows the cameras even for state-only agents
+    return cam
+
+
+def episode_entry(task: str, k: int, seed: int, record, status: str, **fields) -> dict:
+    """One results.json episode record from an episode's record and status."""
+    scores = score_episode(record)
+    return {
+        "task": task, "episode": k, "seed": seed, "route": record.route.name, "status": status,
+        **{key: (round(v, 6 if key == "km_completed" else 4) if isinstance(v, float) else v)
+           for key, v in scores.items()},
+        "infractions": [i.to_dict() for i in record.infractions],
+        "trajectory": record.positions[:: max(1, len(record.positions) // 400)].round(2).tolist(),
+        **fields,
+    }
+
+
+@dataclasses.dataclass
+class Setup:
+    """A plan item: call the agent's setup(config) before the episodes of `task`."""
+
+    task: str
+    config: dict
+
+
+@dataclasses.dataclass
+class Episode:
+    """A plan item: drive episode `k` of `task` in `env` (reset by the runner); `fields` are
+    added to its results.json record."""
+
+    task: str
+    k: int
+    seed: int
+    env: object
+    fields: dict = dataclasses.field(default_factory=dict)
+
+
+def run_plan(agent, results: dict, plan, *, total: int, out=None, logger=None, progress: bool = True,
+             desc: str = "evaluate", summarize_fn=None) -> dict:
+    """Drive a plan (an iterable of Setup and Episode items; the plan skips finished episodes
+    itself) and keep `results` up to date: OUT/results.json rewritten atomically after every
+    episode with "complete": false until the last. A failure (the agent's or any other) leaves
+    the finished episodes, an "error" entry and OUT/error.log, and is raised again.
+    `summarize_fn(results)` refreshes the summaries before each write (default: "global")."""
+    from tqdm import tqdm
+
+    name = agent_name(agent)
 
     def save():
         results["global"] = summarize(results)
+        if summarize_fn is not None:
+            summarize_fn(results)
         if out is not None:
             write_results(results, out)
 
-    bar = tqdm(total=len(tasks) * episodes, desc=f"evaluate {name}", unit="episode", disable=not progress,
-               initial=len(done))
-    task, k = tasks[0], 0
+    bar = tqdm(total=total, desc=f"{desc} {name}", unit="episode", disable=not progress,
+               initial=len(results["episodes"]))
+    task, k = (results["tasks"] or [None])[0], 0
     try:
-        for task in tasks:
-            if all((task, j) in done for j in range(episodes)):
-                continue
-            kwargs = dict(cameras=cam is not None, camera_size=cam, protocol=protocol)
-            if task == "random_route":
-                kwargs["split"] = "eval"
-            env = mjdrive.tasks.load(task, seed=seed, **kwargs)
-            k = 0
-            _call(agent, "setup", f"task {task}",
-                  {"task": task, "camera_size": cam, "seed": seed, "stochastic": stochastic})
-            for k in range(episodes):
-                if (task, k) in done:
-                    env.reset()  # the next episode starts where a fresh run's would (route draws)
+        with contextlib.closing(iter(plan)) as items:
+            for item in items:
+                if isinstance(item, Setup):
+                    task, k = item.task, 0
+                    _call(agent, "setup", f"task {task}", item.config)
                     continue
+                task, k = item.task, item.k
                 prefix = getattr(logger, "episode_prefix", "")
-                record, status = run_episode(env, agent, logger, f"{prefix + '_' if prefix else ''}{task}_{k}",
-                                             where=f"task {task}, episode {k}", seed=seed + k)
-                scores = score_episode(record)
-                results["episodes"].append({
-                    "task": task, "episode": k, "seed": seed + k, "route": record.route.name, "status": status,
-                    **{key: (round(v, 6 if key == "km_completed" else 4) if isinstance(v, float) else v)
-                       for key, v in scores.items()},
-                    "infractions": [i.to_dict() for i in record.infractions],
-                    "trajectory": record.positions[:: max(1, len(record.positions) // 400)].round(2).tolist(),
-                })
+                record, status = run_episode(item.env, agent, logger, f"{prefix + '_' if prefix else ''}{task}_{k}",
+                                             where=f"task {task}, episode {k}", seed=item.seed)
+                results["episodes"].append(episode_entry(task, k, item.seed, record, status, **item.fields))
                 save()
                 bar.update(1)
     except BaseException as exc:
@@ -352,6 +383,54 @@ def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool =
     results["complete"] = True
     save()
     return results
+
+
+def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool = False, logger=None,
+             progress: bool = True, protocol: str = "leaderboard", out=None, resume: bool = False) -> dict:
+    """Evaluate from the route start. protocol 'leaderboard' (default) follows CARLA: collisions
+    and lane invasions are penalised but the drive goes on; 'paper' ends at the first mistake.
+    The paper score (points before the first infraction) is the same under both. (CARLA's
+    NoCrash protocol, with its own tasks, is mjdrive.nocrash.nocrash.)
+
+    With `out`, OUT/results.json is rewritten (atomically) after every episode with
+    "complete": false until the last one; an agent that fails leaves the finished episodes, an
+    "error" entry (agent, task, episode, call, exception) and OUT/error.log (the traceback), and
+    `resume=True` continues after the finished episodes (same agent and settings only).
+    Episode k of a task starts from the same state whether run fresh or resumed; an agent's
+    own random state is not restored."""
+    import mjdrive.tasks
+    from mjdrive.tasks import PROTOCOLS
+
+    tasks = check_tasks(tasks)
+    episodes = check_episodes(episodes)
+    if protocol not in PROTOCOLS:
+        raise UsageError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}"
+                         + ("; NoCrash is mjdrive.nocrash.nocrash()" if protocol == "nocrash" else ""))
+    out = None if out is None else check_output_dir(out)
+    results = new_results(agent, tasks=tasks, episodes=episodes, seed=seed, stochastic=stochastic,
+                          protocol=protocol)
+    if resume and out is not None and (out / "results.json").exists():
+        results = _resume_from(out / "results.json", results)
+    done = {(e["task"], e["episode"]) for e in results["episodes"]}
+    cam = camera_size_for(agent, logger)
+
+    def plan():
+        for task in tasks:
+            if all((task, j) in done for j in range(episodes)):
+                continue
+            kwargs = dict(cameras=cam is not None, camera_size=cam, protocol=protocol)
+            if task.startswith("random_route"):  # random_route, random_route_traffic: held-out routes
+                kwargs["split"] = "eval"
+            env = mjdrive.tasks.load(task, seed=seed, **kwargs)
+            yield Setup(task, {"task": task, "camera_size": cam, "seed": seed, "stochastic": stochastic})
+            for k in range(episodes):
+                if (task, k) in done:
+                    env.reset()  # the next episode starts where a fresh run's would (route draws)
+                    continue
+                yield Episode(task, k, seed + k, env)
+
+    return run_plan(agent, results, plan(), total=len(tasks) * episodes, out=out, logger=logger,
+                    progress=progress)
 
 
 def write_results(results: dict, out_dir) -> Path:
@@ -389,10 +468,13 @@ def load_results(path) -> list[dict]:
 
 
 def leaderboard(paths) -> str:
-    """One markdown table (agent x task) from several results files or folders."""
+    """One markdown table (agent x task) from several results files or folders; NoCrash runs
+    get their own table below it (agent x traffic level, with the success rate)."""
     rows = ["| agent | task | episodes | paper score | route completion % | driving score |",
             "| --- | --- | ---: | ---: | ---: | ---: |"]
-    for r in (r for p in paths for r in load_results(p)):
+    runs = [r for p in paths for r in load_results(p)]
+    nocrash = [r for r in runs if r.get("protocol") == "nocrash"]
+    for r in (r for r in runs if r.get("protocol") != "nocrash"):
         for task, g in r["global"].items():
             if not g["n_episodes"]:
                 continue
@@ -402,4 +484,10 @@ def leaderboard(paths) -> str:
             agent = r["agent"] if r.get("complete", True) else f"{r['agent']} (incomplete)"
             rows.append(f"| {agent} | {task} | {g['n_episodes']} | {ms('paper_score')} / {g['paper_score_max']} "
                         f"| {ms('route_completion')} | {ms('driving_score')} |")
+    if nocrash:
+        from mjdrive.nocrash import table_rows
+
+        if len(runs) == len(nocrash):
+            return "\n".join(table_rows(nocrash))
+        rows += ["", *table_rows(nocrash)]
     return "\n".join(rows)

@@ -5,6 +5,13 @@ ahead of the front axle plus atan(k * cross-track error / speed), which tracks t
 through 90-degree junction turns without cutting them; throttle is a PID on speed towards `cruise_speed`, slowing to
 `turn_speed` near and in junction turns, capped at 0.75. Optional Gaussian steering noise
 (`steer_noise`, seeded) varies the demonstrations.
+
+With traffic the target speed is also capped by a safe speed behind the nearest obstacle on the
+route ahead: another vehicle (privileged: the traffic's poses and speeds) or the stop line of a
+red light, or of an amber one it can still stop for (v^2 / 2b short of the line). The safe speed
+v_lead + sqrt(2 b (gap - s0 - T v_lead)) keeps an IDM-like distance (s0 + T v at equilibrium)
+and stops `stop_margin` short of a stop line; above the target by 0.5 m/s it brakes (traffic
+tasks have the brake action).
 """
 
 from __future__ import annotations
@@ -14,9 +21,16 @@ import math
 
 import numpy as np
 
+from mjdrive.car import LENGTH as EGO_LENGTH
 from mjdrive.car import MAX_STEER, WHEELBASE
 from mjdrive.route import JUNCTION_OPTIONS, RoadOption
 from mjdrive.town.geometry import wrap_angle
+from mjdrive.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH
+
+
+def route_half_width(task) -> float:
+    """Lateral distance from the route within which another vehicle blocks it."""
+    return task.network.spec.lane_width / 2 + VEHICLE_WIDTH / 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +56,18 @@ class ExpertConfig:
     """Std of Gaussian noise added to the steering command (authors' code: 0.01)."""
     dt: float = 0.1
     """Control period, seconds."""
+    follow_gap: float = 3.0
+    """s0: bumper gap kept to a stopped vehicle ahead, metres."""
+    follow_headway: float = 1.0
+    """T: extra gap per m/s of the vehicle ahead, seconds."""
+    follow_deceleration: float = 2.0
+    """b: the deceleration the safe speed is planned with, m/s^2."""
+    amber_deceleration: float = 4.0
+    """On amber the expert stops if it can with this deceleration (m/s^2), else drives on."""
+    stop_margin: float = 1.5
+    """How far before a red light's stop line the front bumper stops, metres."""
+    look_ahead_distance: float = 40.0
+    """How far along the route vehicles and lights are considered, metres."""
 
 
 class Expert:
@@ -64,6 +90,52 @@ class Expert:
         turning = np.isin(route.commands[ahead], [RoadOption.LEFT, RoadOption.RIGHT])
         return c.turn_speed if turning.any() else c.cruise_speed
 
+    def _stop_lines(self, route) -> list[tuple[float, str]]:
+        """(route arc length of the line, incoming road lane) of each junction entry on the route."""
+        key = id(route)
+        if getattr(self, "_stops_key", None) != key:
+            net = self.env.task.network
+            lines = []
+            for a, b in zip(route.lane_ids, route.lane_ids[1:]):
+                if net.lanes[a].kind == "road" and net.lanes[b].kind == "junction":
+                    s, _, _ = route.path.local_coordinates(net.lanes[a].polyline.points[-1])
+                    lines.append((s, a))
+            self._stops_key, self._stops = key, lines
+        return self._stops
+
+    def _safe_speed(self, task, speed: float) -> float:
+        """The highest speed that keeps a safe distance to what is ahead on the route."""
+        c, traffic, route = self.config, task.traffic, task.route
+        s_ego = task.tracker.s
+        front = s_ego + EGO_LENGTH / 2
+        obstacles = []  # (bumper gap, speed along the route)
+        pos = task.world.position[:2]
+        window = route.path.s
+        lo = max(0, int(np.searchsorted(window, s_ego - 5.0)) - 1)
+        hi = min(len(window) - 1, int(np.searchsorted(window, s_ego + c.look_ahead_distance)) + 1)
+        segments = slice(lo, max(hi, lo + 1))
+        for x, y, v, h in traffic.obstacles():
+            if math.hypot(x - pos[0], y - pos[1]) > c.look_ahead_distance + 5.0:
+                continue
+            s, r, i = route.path.local_coordinates((x, y), segments)
+            if abs(r) < route_half_width(task) and s > s_ego:
+                along = v * math.cos(float(wrap_angle(h - route.path.headings[i])))
+                obstacles.append((s - s_ego - (EGO_LENGTH + VEHICLE_LENGTH) / 2, max(along, 0.0)))
+        for s_line, lane in self._stop_lines(route):
+            if s_line < front - 0.5 or s_line > front + c.look_ahead_distance:
+                continue
+            state = traffic.signal(lane)
+            distance = s_line - front
+            can_stop = speed ** 2 / (2 * c.amber_deceleration) < distance - 0.5
+            if state == "red" or (state == "amber" and can_stop):
+                obstacles.append((distance - c.stop_margin + c.follow_gap, 0.0))
+            break  # only the next junction's light
+        safe = math.inf
+        for gap, lead in obstacles:
+            room = max(0.0, gap - c.follow_gap - c.follow_headway * lead)
+            safe = min(safe, lead + math.sqrt(2 * c.follow_deceleration * room))
+        return safe
+
     def act(self, observation=None) -> np.ndarray:
         task, c = self.env.task, self.config
         world = task.world
@@ -82,12 +154,18 @@ class Expert:
         if c.steer_noise:
             steer += c.steer_noise * self.rng.standard_normal()
         kp, ki, kd = c.speed_pid
-        v_err = self._target_speed(task) - speed
+        target = self._target_speed(task)
+        if getattr(task, "traffic", None) is not None:
+            target = min(target, self._safe_speed(task, speed))
+        v_err = target - speed
         self._i_speed = float(np.clip(self._i_speed + v_err * c.dt, -2.0, 2.0))
         throttle = float(np.clip(kp * v_err + ki * self._i_speed, 0.0, c.max_throttle))
         action = [float(np.clip(steer, -1, 1)), throttle]
         if task.brake:
-            action.append(float(np.clip(-0.3 * v_err, 0.0, 1.0)) if v_err < -0.5 else 0.0)
+            # brake when well above the target, and hold the car when the target is a stop
+            stopping = target < 0.5 and speed > 0.05
+            action.append(float(np.clip(max(-0.3 * v_err, 0.2 if stopping else 0.0), 0.0, 1.0))
+                          if v_err < -0.5 or stopping else 0.0)
         # the action without noise: the label to imitate when the noisy one is executed (DART)
         self.clean_action = np.array([float(np.clip(clean_steer, -1, 1))] + action[1:])
         return np.array(action)

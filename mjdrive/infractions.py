@@ -1,4 +1,5 @@
-"""Infraction detectors: collision, lane invasion, off-road, route deviation, blocked, timeout.
+"""Infraction detectors: collisions, red lights, lane invasion, off-road, route deviation,
+blocked, timeout.
 
 Each detector reads the world (car pose, contacts) and the route progress, and reports
 Infraction records with kind, time and position. All geometry comes from the RoadNetwork.
@@ -12,17 +13,21 @@ import dataclasses
 
 import numpy as np
 
+from mjdrive import car
 from mjdrive.route import ProgressTracker, Route
 
 COLLISION_LAYOUT = "collision_layout"  # buildings, curbs, anything static
+COLLISION_VEHICLE = "collision_vehicle"  # another vehicle (traffic)
+RED_LIGHT = "red_light"  # the front of the car crossed a stop line on red (CARLA's rule)
 LANE_INVASION = "lane_invasion"
 OFF_ROAD = "off_road"
 ROUTE_DEVIATION = "route_deviation"
 AGENT_BLOCKED = "agent_blocked"
 ROUTE_TIMEOUT = "route_timeout"
 PHYSICS_DIVERGENCE = "physics_divergence"
-KINDS = (COLLISION_LAYOUT, LANE_INVASION, OFF_ROAD, ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT,
-         PHYSICS_DIVERGENCE)
+KINDS = (COLLISION_LAYOUT, COLLISION_VEHICLE, RED_LIGHT, LANE_INVASION, OFF_ROAD, ROUTE_DEVIATION,
+         AGENT_BLOCKED, ROUTE_TIMEOUT, PHYSICS_DIVERGENCE)
+COLLISIONS = (COLLISION_LAYOUT, COLLISION_VEHICLE)
 
 
 @dataclasses.dataclass
@@ -71,6 +76,17 @@ class InfractionMonitor:
     def reset(self, start_time: float):
         self.start_time = start_time
         self.still_since = start_time
+        self.last_lane: str | None = None  # the road lane the car was last on
+        self.front_junction = None  # the junction the car's front bumper is in, if any
+
+    @property
+    def state(self) -> tuple:
+        """What check() remembers between steps (for episode snapshots)."""
+        return self.start_time, self.still_since, self.last_lane, self.front_junction
+
+    @state.setter
+    def state(self, value: tuple):
+        self.start_time, self.still_since, self.last_lane, self.front_junction = value
 
     def _lane_invasion(self, corners, tracker: ProgressTracker) -> bool:
         # Inside junctions there are no markings: turning along the route is no invasion.
@@ -79,7 +95,27 @@ class InfractionMonitor:
             return False
         return bool(np.any(np.abs(tracker.lateral_offsets(outside)) > self.lane_half_width))
 
-    def check(self, world, tracker: ProgressTracker, step: int, time: float) -> list[Infraction]:
+    def _red_light(self, world, traffic, pos) -> str | None:
+        """CARLA's rule: the front of the car enters a signalled junction while its lane's light
+        is red. Returns the detail of the infraction, if one happened this step."""
+        lane = self.network.lane_at(pos)
+        if lane is not None:
+            self.last_lane = lane.id
+        heading = world.heading
+        front = pos + car.LENGTH / 2 * np.array([np.cos(heading), np.sin(heading)])
+        junction = self.network.junction_at(front)
+        entered = junction is not None and junction != self.front_junction
+        self.front_junction = junction
+        if not entered or self.last_lane is None or traffic.lights is None:
+            return None
+        last = self.network.lanes[self.last_lane]
+        if last.edge[1] != junction or not traffic.lights.controls(last.id):
+            return None
+        if traffic.signal(last.id) == "red":
+            return f"entered junction {junction} on red"
+        return None
+
+    def check(self, world, tracker: ProgressTracker, step: int, time: float, traffic=None) -> list[Infraction]:
         pos = world.position[:2]
         here = (float(pos[0]), float(pos[1]))
         found = []
@@ -91,6 +127,13 @@ class InfractionMonitor:
         if contacts:
             kind, where = contacts[0]
             add(COLLISION_LAYOUT, where[:2], detail=kind)
+        if traffic is not None:
+            hits = world.vehicle_contacts()
+            if hits:
+                add(COLLISION_VEHICLE, hits[0][1][:2], detail=f"vehicle {hits[0][0]}")
+            red = self._red_light(world, traffic, pos)
+            if red:
+                add(RED_LIGHT, detail=red)
         corners = world.corners()
         in_junction = self.network.junction_at(pos) is not None
         invaded = not in_junction and self._lane_invasion(corners, tracker)

@@ -33,10 +33,26 @@ from dm_control.rl import control
 from mjdrive.world import World, compiled_model
 
 
+def interpolate_poses(start, end, n: int):
+    """n poses (x, y, z, heading) from just after `start` to `end`; a vehicle that jumped more
+    than 5 m (respawned) goes straight to its new pose."""
+    import numpy as np
+
+    delta = end - start
+    delta[:, 3] = (delta[:, 3] + np.pi) % (2 * np.pi) - np.pi
+    jumped = np.hypot(delta[:, 0], delta[:, 1]) > 5.0
+    for k in range(1, n + 1):
+        poses = start + delta * (k / n)
+        poses[jumped] = end[jumped]
+        yield poses
+
+
 class DrivingPhysics(mujoco.Physics):
     """A Physics of an mjdrive world (`build_world_xml`); see the module docstring."""
 
     divergence: str | None = None
+    vehicle_motion = None  # (start, end) poses of the other vehicles over the next step (Traffic.poses)
+    decor: tuple = ()  # per-frame changes to the render model (signal lamps, lighting): .apply(model)
     _town = None  # (network, render_xml)
     _car: World | None = None
     _mirror = None
@@ -85,8 +101,16 @@ class DrivingPhysics(mujoco.Physics):
 
     # -- stepping ----------------------------------------------------------------------------------
     def step(self, nstep: int = 1) -> None:
+        motion, self.vehicle_motion = self.vehicle_motion, None
         try:
-            super().step(nstep)
+            if motion is None:
+                super().step(nstep)
+            else:
+                # the other vehicles move a little every substep: a mocap body that jumped a whole
+                # control period (up to a metre) into the car would hit it with a spring's force
+                for poses in interpolate_poses(*motion, nstep):
+                    self.car.set_vehicle_poses(poses)
+                    super().step(1)
         except control.PhysicsError as exc:
             self.divergence = str(exc)
             return
@@ -119,6 +143,8 @@ class DrivingPhysics(mujoco.Physics):
         dst.qpos[:], dst.qvel[:], dst.time = src.qpos, src.qvel, src.time
         if self.model.nmocap:
             dst.mocap_pos[:], dst.mocap_quat[:] = src.mocap_pos, src.mocap_quat
+        for item in self.decor:  # signal lamps and lighting (fog is the cameras' only)
+            item.apply(mirror.model.ptr)
         mj.mj_kinematics(mirror.model.ptr, dst)
         mj.mj_comPos(mirror.model.ptr, dst)
         mj.mj_camlight(mirror.model.ptr, dst)

@@ -133,6 +133,9 @@ class StateMirror:
         self.data.qpos[:] = src_data.qpos
         self.data.qvel[:] = src_data.qvel
         self.data.time = src_data.time
+        if self.model.nmocap:  # the other vehicles
+            self.data.mocap_pos[:] = src_data.mocap_pos
+            self.data.mocap_quat[:] = src_data.mocap_quat
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_comPos(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
@@ -160,13 +163,19 @@ class CameraRig:
         self._scene_option.geomgroup[:] = [1, 1, 0, 0, 0, 0]
         self.culler = ChunkCuller(model, config)
 
-    def render(self, data) -> np.ndarray:
-        """(3, H, W, 3) uint8: left, centre, right."""
+    def render(self, data, decor=()) -> np.ndarray:
+        """(3, H, W, 3) uint8: left, centre, right. `decor`: objects whose `apply(model)` sets
+        what changes between frames in the render model (signal lamps, lighting) and whose
+        `apply_renderer(renderer)` sets what a renderer holds itself (fog)."""
         out = np.empty((3, self.config.height, self.config.width, 3), dtype=np.uint8)
+        for item in decor:  # before the mirror's update, which derives the lights' world frame
+            item.apply(self.model)
         data = self.mirror.update(data)
         for k, cam in enumerate(self.camera_ids):
             self.culler.apply(self.model, data, cam)
             self.renderer.update_scene(data, camera=cam, scene_option=self._scene_option)
+            for item in decor:
+                item.apply_renderer(self.renderer)
             self.renderer.render(out=out[k])
         self.culler.restore(self.model)
         return out
@@ -233,11 +242,13 @@ class ViewRenderer:
         self.option = mujoco.MjvOption()
         self.option.geomgroup[:] = [1, 1, 1, 0, 0, 0]
 
-    def render(self, data, camera="chase", top_down=None) -> np.ndarray:
+    def render(self, data, camera="chase", top_down=None, decor=()) -> np.ndarray:
         """From a named camera, or looking straight down when `top_down` is
-        (centre_x, centre_y, distance)."""
+        (centre_x, centre_y, distance); `decor` as CameraRig.render's."""
         import mujoco
 
+        for item in decor:
+            item.apply(self.mirror.model)
         data = self.mirror.update(data)
         if top_down is not None:
             cam = mujoco.MjvCamera()
@@ -246,16 +257,18 @@ class ViewRenderer:
             cam.distance, cam.elevation, cam.azimuth = top_down[2], -90.0, 90.0
             camera = cam
         self.renderer.update_scene(data, camera=camera, scene_option=self.option)
+        for item in decor:
+            item.apply_renderer(self.renderer)
         return self.renderer.render()
 
     def close(self):
         self.renderer.close()
 
 
-def render_view(model, data, width: int, height: int, camera="chase", top_down=None) -> np.ndarray:
+def render_view(model, data, width: int, height: int, camera="chase", top_down=None, decor=()) -> np.ndarray:
     """A single picture (see ViewRenderer.render). Creates and frees its own context."""
     view = ViewRenderer(model, width, height)
     try:
-        return view.render(data, camera, top_down)
+        return view.render(data, camera, top_down, decor)
     finally:
         view.close()

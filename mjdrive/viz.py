@@ -3,7 +3,9 @@
 Rerun layout (one explicit RecordingStream): the town as static geometry under `world/town`
 (road surfaces, lane markings, buildings), each episode under `world/<episode>` (route dense
 and sparse points with commands, the car pose per step, its trajectory in yellow, infractions as
-red labelled points; the planned centreline and sparse points), the three camera images
+red labelled points; the planned centreline and sparse points; with traffic, the other vehicles'
+boxes under `world/<episode>/traffic/vehicles` and the signal heads, coloured by state, under
+`.../traffic/lights`, on the same timelines), the three camera images
 under `cameras/<agent>_<W>x<H>/<view>` and scalars under `plots/<agent>/<name>`. Each agent
 has its own colour. Timelines: `step` (sequence) and `sim_time` (seconds). The default
 blueprint frames the routes driven in the 3-D view, the plots beside it, and one tab of three
@@ -172,6 +174,32 @@ class RerunLogger:
         self.begin(name, task.network, task.route, agent=agent)
         self._trajectory = [task.world.position.copy()]
         self._log_pose(task.world.position, task.world.heading, 0, 0.0)
+        self._log_traffic(getattr(task, "traffic", None))
+
+    def _log_traffic(self, traffic):
+        """The other vehicles' boxes and the signal heads' states, at the current time."""
+        if traffic is None:
+            return
+        from mjdrive.traffic import VEHICLE_HEIGHT, VEHICLE_LENGTH, VEHICLE_WIDTH
+        from mjdrive.traffic_mjcf import LIT
+
+        rr, rec = self.rr, self.rec
+        poses = traffic.poses()
+        shown = poses[poses[:, 2] > -1.0]
+        half = shown[:, 3] / 2
+        rec.log(f"{self.prefix}/traffic/vehicles", rr.Boxes3D(
+            centers=np.c_[shown[:, :2], np.full(len(shown), VEHICLE_HEIGHT / 2)],
+            half_sizes=[[VEHICLE_LENGTH / 2, VEHICLE_WIDTH / 2, VEHICLE_HEIGHT / 2]] * len(shown),
+            quaternions=np.c_[np.zeros((len(shown), 2)), np.sin(half), np.cos(half)],
+            colors=(90, 110, 140), fill_mode="solid"))
+        lights = traffic.lights
+        if lights is not None:
+            if not hasattr(self, "_head_points") or self._head_points[0] is not lights:
+                net = traffic.network
+                pts = [[*net.lanes[lane].polyline.points[-1], 3.5] for lane, _ in lights.heads]
+                self._head_points = (lights, np.array(pts))
+            colours = [tuple(int(255 * c) for c in LIT[s][:3]) for s in lights.head_states(traffic.time)]
+            rec.log(f"{self.prefix}/traffic/lights", rr.Points3D(self._head_points[1], colors=colours, radii=1.0))
 
     def _log_pose(self, position, heading, step, sim_time):
         rr, rec = self.rr, self.rec
@@ -219,6 +247,7 @@ class RerunLogger:
         self.log_frame(step, float(world.data.time), world.position, world.heading, obs.get("cameras"),
                        {"speed": world.forward_speed, "steer": action[0], "throttle": action[1],
                         "score": task.tracker.crossed - task.start_index})
+        self._log_traffic(getattr(task, "traffic", None))
         self.log_infractions(task.infractions)
 
     def end_episode(self, env=None):

@@ -13,6 +13,7 @@ from mjdrive.sensors import CameraConfig, RenderQuality, camera_xml
 from mjdrive.town.mjcf import build_town_mjcf
 from mjdrive.town.network import RoadNetwork
 from mjdrive.town.spec import TownSpec, get_town
+from mjdrive.traffic_mjcf import VEHICLE_PREFIX
 
 CONTROL_HZ = 10
 # 10 ms with the implicit-fast integrator is stable for the car's contacts and stiff steering
@@ -29,13 +30,22 @@ def _inner(element: ET.Element) -> str:
 
 
 def build_world_xml(spec: TownSpec, cameras: CameraConfig = CameraConfig(),
-                    quality: RenderQuality = RenderQuality(), name: str = "town", visuals: bool = True) -> str:
+                    quality: RenderQuality = RenderQuality(), name: str = "town", visuals: bool = True,
+                    traffic: int = 0, lights: bool = False) -> str:
     """The complete MJCF document: town, car and cameras. Deterministic in its arguments.
 
     visuals=False leaves out the town's visual meshes: the model the tasks step (its joints and
-    collision geoms are the same, so a state copies over to the full model for rendering)."""
+    collision geoms are the same, so a state copies over to the full model for rendering).
+    traffic: the number of other vehicles (mocap bodies); lights: signal heads at the signalled
+    stop lines (drawn only, so only with visuals). With neither, the document is the paper's
+    empty town, byte for byte."""
+    from mjdrive.traffic import TrafficLights
+    from mjdrive.traffic_mjcf import signal_heads, vehicle_bodies
+
     net = RoadNetwork(spec)
     town = build_town_mjcf(net, visuals)
+    signal_assets, signal_geoms = signal_heads(TrafficLights(net)) if lights and visuals else ("", "")
+    vehicles = vehicle_bodies(traffic)
     car = car_lib.car_xml()
     car_body = car.find("worldbody/body")
     for cam in camera_xml(cameras):
@@ -59,11 +69,11 @@ def build_world_xml(spec: TownSpec, cameras: CameraConfig = CameraConfig(),
   </default>
   <asset>
     {town.assets}
-    {_inner(car.find("asset"))}
+    {_inner(car.find("asset"))}{signal_assets and chr(10) + "    " + signal_assets}
   </asset>
   <worldbody>
     {town.worldbody}
-    {ET.tostring(car_body, encoding="unicode").strip()}
+    {ET.tostring(car_body, encoding="unicode").strip()}{signal_geoms and chr(10) + "    " + signal_geoms}{vehicles and chr(10) + "    " + vehicles}
   </worldbody>
   <actuator>
     {_inner(car.find("actuator"))}
@@ -77,9 +87,9 @@ def build_world_xml(spec: TownSpec, cameras: CameraConfig = CameraConfig(),
 
 @functools.lru_cache(maxsize=8)
 def world_xml(spec: TownSpec, cameras: CameraConfig, quality: RenderQuality, name: str,
-              visuals: bool = True) -> str:
+              visuals: bool = True, traffic: int = 0, lights: bool = False) -> str:
     """build_world_xml, built once per process for each set of arguments."""
-    return build_world_xml(spec, cameras, quality, name, visuals)
+    return build_world_xml(spec, cameras, quality, name, visuals, traffic, lights)
 
 
 
@@ -110,13 +120,24 @@ class World:
         self.velocimeter_adr = int(model.sensor_adr[
             mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, "car_velocity")])
         # geom classes for contact classification: which body a geom belongs to and its kind
-        self.geom_kind = np.zeros(model.ngeom, dtype=np.int8)  # 0 other, 1 curb, 2 building
+        self.geom_kind = np.zeros(model.ngeom, dtype=np.int8)  # 0 other, 1 curb, 2 building, 3 vehicle
+        self.geom_vehicle = np.full(model.ngeom, -1, dtype=np.int32)
+        vehicle_mocap = []
         for g in range(model.ngeom):
             gname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
             if gname.startswith("curb_"):
                 self.geom_kind[g] = 1
             elif gname.startswith("building_"):
                 self.geom_kind[g] = 2
+            elif gname.startswith(VEHICLE_PREFIX) and model.geom_contype[g]:
+                self.geom_kind[g] = 3
+                self.geom_vehicle[g] = int(gname[len(VEHICLE_PREFIX):])
+        for i in range(model.nbody):
+            bname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, i) or ""
+            if bname.startswith(VEHICLE_PREFIX):
+                vehicle_mocap.append((int(bname[len(VEHICLE_PREFIX):]), int(model.body_mocapid[i])))
+        # mocap row of vehicle k
+        self.vehicle_mocap = np.array([m for _, m in sorted(vehicle_mocap)], dtype=int)
         self.car_geom = np.zeros(model.ngeom, dtype=bool)
         for g in range(model.ngeom):
             body = model.geom_bodyid[g]
@@ -187,10 +208,33 @@ class World:
         for i in range(d.ncon):
             g1, g2 = d.contact.geom1[i], d.contact.geom2[i]
             for a, b in ((g1, g2), (g2, g1)):
-                if self.car_geom[a] and self.geom_kind[b]:
+                if self.car_geom[a] and self.geom_kind[b] in (1, 2):
                     kind = "curb" if self.geom_kind[b] == 1 else "building"
                     out.append((kind, d.contact.pos[i].copy()))
         return out
+
+    def vehicle_contacts(self) -> list[tuple[int, np.ndarray]]:
+        """(vehicle index, position) of each contact between the car and another vehicle."""
+        d = self.data
+        out = []
+        if not len(self.vehicle_mocap):
+            return out
+        for i in range(d.ncon):
+            g1, g2 = d.contact.geom1[i], d.contact.geom2[i]
+            for a, b in ((g1, g2), (g2, g1)):
+                if self.car_geom[a] and self.geom_kind[b] == 3:
+                    out.append((int(self.geom_vehicle[b]), d.contact.pos[i].copy()))
+        return out
+
+    def set_vehicle_poses(self, poses: np.ndarray) -> None:
+        """Move the other vehicles: rows (x, y, z, heading) as Traffic.poses gives them."""
+        rows = self.vehicle_mocap[:len(poses)]
+        self.data.mocap_pos[rows, 0] = poses[:, 0]
+        self.data.mocap_pos[rows, 1] = poses[:, 1]
+        self.data.mocap_pos[rows, 2] = poses[:, 2]
+        half = poses[:, 3] / 2
+        self.data.mocap_quat[rows] = np.stack([np.cos(half), np.zeros_like(half), np.zeros_like(half),
+                                               np.sin(half)], axis=1)
 
     def is_unstable(self) -> bool:
         d = self.data

@@ -6,11 +6,14 @@
     env = mjdrive.tasks.load("long_route", cameras=False)            # options: TaskConfig's fields
     env = mjdrive.tasks.load("random_route", config=TaskConfig(split="eval"))
     mjdrive.tasks.SUITE.tagged("paper")      # {"short_route": factory, "long_route": factory}
+    env = mjdrive.tasks.load("short_route_traffic", seed=0)          # 20 vehicles, traffic lights
+    env = mjdrive.tasks.load("town02", "random_route", traffic=15, lighting="dusk")
     mjdrive.tasks.ALL_TASKS                  # (("town01", "short_route"), ...)
-    mjdrive.tasks.TASK_NAMES                 # ("short_route", "long_route", "random_route")
+    mjdrive.tasks.TASK_NAMES                 # ("short_route", "long_route", "random_route", ...)
 
-A domain is a town; every task of the suite is a route-following task (`route_following`).
-Tags: `paper` (the paper's two routes), `generalisation` (held-out random routes).
+A domain is a town (town01, and the smaller town02 for held-out testing); every task of the suite
+is a route-following task (`route_following`). Tags: `paper` (the paper's two routes),
+`generalisation` (held-out random routes), `traffic` (the same with other vehicles and lights).
 The gymnasium ids (`mjdrive/ShortRoute-v0`, ...) are built from this registry.
 
 Importing this module is cheap: dm_control's rendering and physics load with the first task.
@@ -20,6 +23,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+
+import numpy as np
 
 from dm_control.utils import containers
 
@@ -33,7 +38,7 @@ from mjdrive.world import world_xml
 from mjdrive.errors import OptionError, UnknownNameError, UsageError
 
 DOMAIN = "town01"
-DOMAINS = (DOMAIN,)
+DOMAINS = (DOMAIN, "town02")
 # "paper": every infraction ends the episode; "leaderboard": CARLA's rules (see route_following)
 PROTOCOL_NAMES = ("paper", "leaderboard")
 MODES = ("evaluation", "training")
@@ -69,11 +74,26 @@ class TaskConfig:
     full_model: bool = False
     """Step the model with the town's visual meshes, for tools that draw physics.model directly
     (dm_control.viewer); each physics step then costs more. physics.render shows the town either way."""
+    traffic: int = 0
+    """Other vehicles driving the town with IDM car-following (0: the paper's empty town). They
+    are seen by the cameras, and touching one is the infraction collision_vehicle."""
+    lights: bool | None = None
+    """Traffic lights at junctions of three or four roads (running a red is the infraction
+    red_light); None: on when there is traffic."""
+    lighting: str = "default"
+    """The look: default (the current one), noon, dusk, overcast, or random (drawn per episode
+    from the task's seed)."""
 
     def __post_init__(self):
         for name, allowed in (("mode", MODES), ("protocol", PROTOCOL_NAMES), ("split", SPLITS)):
             if getattr(self, name) not in allowed:
                 raise UsageError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        if not isinstance(self.traffic, (int, np.integer)) or isinstance(self.traffic, bool) or self.traffic < 0:
+            raise UsageError(f"traffic must be a number of vehicles >= 0, got {self.traffic!r}")
+        from mjdrive.lighting import LIGHTINGS
+
+        if self.lighting not in LIGHTINGS:
+            raise UsageError(f"lighting must be one of {', '.join(LIGHTINGS)}, got {self.lighting!r}")
         if self.camera_size is not None:
             if len(self.camera_size) != 2:
                 raise UsageError(f"camera_size must be (width, height), got {self.camera_size!r}")
@@ -88,6 +108,11 @@ class TaskConfig:
             raise OptionError(f"unknown task option(s) {', '.join(unknown)}; TaskConfig's options: "
                             f"{', '.join(sorted(fields))}")
         return dataclasses.replace(config or cls(), **options)
+
+    @property
+    def signals(self) -> bool:
+        """Whether the town has traffic lights (`lights`, or traffic when it is None)."""
+        return self.traffic > 0 if self.lights is None else bool(self.lights)
 
     def camera_config(self) -> CameraConfig | None:
         if self.cameras is False or self.cameras is None:
@@ -109,19 +134,24 @@ def make_task_environment(route_or_fn, seed=None, config: TaskConfig = TaskConfi
     """A RouteEnvironment following one route, or a route drawn per episode by route_fn(random_state)."""
     from mjdrive.tasks.route_following import PROTOCOLS, RouteTask, make_environment
 
+    from mjdrive.traffic import Traffic
+
     cam = config.camera_config()
     net = road_network(town)
     # the tasks step a model without the town's visual meshes; cameras draw the full one
     geometry = cam or CameraConfig()  # the XML depends on camera geometry, not on image size
-    render_xml = world_xml(net.spec, geometry, config.quality, town, True)
+    extras = (config.traffic, config.signals)
+    render_xml = world_xml(net.spec, geometry, config.quality, town, True, *extras)
+    traffic = Traffic(net, config.traffic, config.signals) if config.traffic or config.signals else None
     kwargs = dict(cameras=cam, mode=config.mode, brake=config.brake, infraction_config=config.infraction_config,
                   random=seed, end_on=PROTOCOLS[config.protocol], render_xml=render_xml,
-                  full_model=config.full_model)
+                  full_model=config.full_model, traffic=traffic,
+                  lighting=config.lighting)
     if callable(route_or_fn):
         task = RouteTask(net, route_fn=route_or_fn, **kwargs)
     else:
         task = RouteTask(net, route=route_or_fn, **kwargs)
-    return make_environment(world_xml(net.spec, geometry, config.quality, town, config.full_model), task)
+    return make_environment(world_xml(net.spec, geometry, config.quality, town, config.full_model, *extras), task)
 
 
 SUITE = containers.TaggedTasks()
@@ -160,8 +190,39 @@ def random_route(seed=None, config: TaskConfig | None = None, town: str = DOMAIN
     return make_task_environment(route_fn, seed, config, town)
 
 
+# The traffic tasks: the same routes in a town with 20 other vehicles and traffic lights (CARLA's
+# "regular" Town01 traffic). The third action, brake, is on: stopping for a red light or a queue
+# by coasting would take a block. The agent-blocked limit is 60 s, longer than a red phase (up
+# to 47 s at a four-way junction), so waiting at a light is not being blocked.
+TRAFFIC_DEFAULTS = dict(traffic=20, lights=True, brake=True, infraction_config=InfractionConfig(blocked_time=60.0))
+
+
+def _traffic_config(config: TaskConfig | None, options: dict) -> TaskConfig:
+    return TaskConfig.make(config or TaskConfig(**TRAFFIC_DEFAULTS), **options)
+
+
+@SUITE.add("traffic")
+def short_route_traffic(seed=None, config: TaskConfig | None = None, town: str = DOMAIN, **options):
+    """The short route with traffic (20 vehicles, traffic lights, brake on)."""
+    return short_route(seed, _traffic_config(config, options), town)
+
+
+@SUITE.add("traffic")
+def long_route_traffic(seed=None, config: TaskConfig | None = None, town: str = DOMAIN, **options):
+    """The long route with traffic (20 vehicles, traffic lights, brake on)."""
+    return long_route(seed, _traffic_config(config, options), town)
+
+
+@SUITE.add("traffic", "generalisation")
+def random_route_traffic(seed=None, config: TaskConfig | None = None, town: str = DOMAIN, **options):
+    """Random routes with traffic (20 vehicles, traffic lights, brake on)."""
+    return random_route(seed, _traffic_config(config, options), town)
+
+
 TASK_NAMES = tuple(SUITE)
-ALL_TASKS = tuple((DOMAIN, name) for name in TASK_NAMES)
+# the paper's two routes are laid out in town01; random routes exist in every town
+TASK_DOMAINS = {name: (DOMAINS if name.startswith("random_route") else (DOMAIN,)) for name in TASK_NAMES}
+ALL_TASKS = tuple((domain, name) for domain in DOMAINS for name in TASK_NAMES if domain in TASK_DOMAINS[name])
 
 
 def load(domain_or_task: str, task_name: str | None = None, *, seed=None, config: TaskConfig | None = None,
@@ -182,6 +243,10 @@ def load(domain_or_task: str, task_name: str | None = None, *, seed=None, config
         factory = SUITE[name]
     except KeyError:
         raise UnknownNameError(f"unknown task {name!r}; valid tasks: {', '.join(TASK_NAMES)}") from None
+    if domain not in TASK_DOMAINS[name]:
+        raise UnknownNameError(f"task {name!r} is laid out in {', '.join(TASK_DOMAINS[name])} only, not in "
+                               f"{domain!r}; tasks of {domain}: "
+                               f"{', '.join(t for d, t in ALL_TASKS if d == domain)}")
     return factory(seed=seed, config=config, town=domain, **{**(task_kwargs or {}), **options})
 
 
@@ -194,5 +259,6 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["ALL_TASKS", "DOMAIN", "SUITE", "TASK_NAMES", "TaskConfig", "load", "long_route", "random_route",
-           "road_network", "short_route"]
+__all__ = ["ALL_TASKS", "DOMAIN", "DOMAINS", "SUITE", "TASK_NAMES", "TaskConfig", "load", "long_route",
+           "long_route_traffic", "random_route", "random_route_traffic", "road_network", "short_route",
+           "short_route_traffic"]

@@ -29,7 +29,7 @@ from dm_env import specs
 
 from mjdrive.car import Controls
 from mjdrive.physics import DrivingPhysics
-from mjdrive.infractions import (COLLISION_LAYOUT, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE,
+from mjdrive.infractions import (COLLISIONS, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE,
                                  ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT, Infraction, InfractionConfig,
                                  InfractionMonitor)
 from mjdrive.route import ProgressTracker, RoadOption, Route
@@ -52,7 +52,7 @@ TRUNCATIONS = (AGENT_BLOCKED, ROUTE_TIMEOUT)
 # The per-episode attributes of RouteTask that get_state/set_state carry (everything an episode
 # changes besides the physics).
 _EPISODE_FIELDS = ("route", "_restart_index", "step_count", "infractions", "new_points", "outside_lanes_m",
-                   "_active", "_last_collision", "_ended_by", "_positions", "_times", "_start_index")
+                   "_active", "_last_collision", "_ended_by", "_positions", "_times", "_start_index", "look")
 
 
 class RouteTask(base.Task):
@@ -61,7 +61,7 @@ class RouteTask(base.Task):
     def __init__(self, network, route: Route | None = None, route_fn=None, cameras: CameraConfig | None = CameraConfig(),
                  mode: str = EVALUATION, brake: bool = False,
                  infraction_config: InfractionConfig = InfractionConfig(), end_on=END_ON_ANY, random=None,
-                 render_xml: str | None = None, full_model: bool = False):
+                 render_xml: str | None = None, full_model: bool = False, traffic=None, lighting=None):
         if mode not in (EVALUATION, TRAINING):
             raise UsageError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
         if (route is None) == (route_fn is None):
@@ -80,8 +80,16 @@ class RouteTask(base.Task):
         if unknown:
             raise UsageError(f"end_on has unknown infraction kinds {sorted(unknown)}; kinds: {', '.join(KINDS)}")
         self.end_on = tuple(end_on)
+        self.traffic = traffic  # mjdrive.traffic.Traffic, or None: the paper's empty town
+        from mjdrive.lighting import lighting as named_lighting
+
+        self.lighting = lighting or "default"  # a name of mjdrive.lighting.LIGHTINGS
+        # the look of this episode ("random": drawn at each reset); applied before every frame,
+        # since the render model is shared by the environments of a process
+        self.look = named_lighting("default" if self.lighting == "random" else self.lighting)
         self.world: World | None = None
         self.rig: CameraRig | None = None
+        self.decor: tuple = ()
         self._restart_index: int | None = None
         self._last_obs = None
         if route is not None:
@@ -107,6 +115,13 @@ class RouteTask(base.Task):
                 if self.rig is not None:
                     self.rig.close()
                 self.rig = CameraRig(self.render_model, self.cameras)
+            self.decor = (LightingDecor(self),)
+            if self.traffic is not None and self.traffic.lights is not None and self.render_xml is not None:
+                from mjdrive.traffic_mjcf import SignalLamps
+
+                lamps = SignalLamps(self.render_model, len(self.traffic.lights.heads))
+                self.decor += (TrafficDecor(self.traffic, lamps),)
+            physics.decor = self.decor
 
     def initialize_episode(self, physics):
         """Place the car: at the route start in evaluation; in training where the last
@@ -125,6 +140,15 @@ class RouteTask(base.Task):
         x, y, heading = self.route.start_pose(start)
         physics.place_car(x, y, heading)
         physics.data.time = 0.0
+        if self.lighting == "random":
+            from mjdrive.lighting import lighting
+
+            self.look = lighting("random", rng=int(self.random.randint(2**31 - 1)))
+        if self.traffic is not None:
+            # drawn from the task's random state: the same seed gives the same traffic
+            self.traffic.reset(int(self.random.randint(2**31 - 1)), (x, y, heading), 0.0)
+            self.world.set_vehicle_poses(self.traffic.poses())
+            physics.forward()
         self.tracker.reset(start)
         self.monitor.reset(0.0)
         self.step_count = 0
@@ -132,7 +156,7 @@ class RouteTask(base.Task):
         self.new_points = 0
         self.outside_lanes_m = 0.0
         self._active: set[str] = set()
-        self._last_collision = None
+        self._last_collision: dict = {}
         self._ended_by: str | None = None
         self._positions = [self.world.position[:2].copy()]
         self._times = [0.0]
@@ -157,6 +181,11 @@ class RouteTask(base.Task):
     # -- stepping ------------------------------------------------------------------------------
     def before_step(self, action, physics):
         self.world.apply(Controls.from_array(action, allow_brake=self.brake))
+        if self.traffic is not None:
+            w = self.world
+            start = self.traffic.poses()
+            self.traffic.step(SUBSTEPS * physics.model.opt.timestep, w.position, w.heading, w.forward_speed)
+            physics.vehicle_motion = (start, self.traffic.poses())
 
     def after_step(self, physics):
         if physics.divergence:
@@ -165,7 +194,7 @@ class RouteTask(base.Task):
         self.step_count += 1
         pos = self.world.position[:2].copy()
         t = float(physics.data.time)
-        found = self._new_events(self.monitor.check(self.world, self.tracker, self.step_count, t), pos, t)
+        found = self._new_events(self.monitor.check(self.world, self.tracker, self.step_count, t, self.traffic), pos, t)
         if any(f.kind in self.end_on for f in found):
             self.new_points = 0  # points reached by the step of an episode-ending mistake do not count
             self.tracker.project(pos)
@@ -175,7 +204,7 @@ class RouteTask(base.Task):
 
     def _new_events(self, found, pos, t):
         """Keep each infraction once: a state that persists (still over the line, still touching
-        the curb) is one event, and a collision within 5 m / 5 s of the last one is the same."""
+        the curb) is one event, and a collision within 5 m / 5 s of the last one of its kind is the same."""
         kinds = {f.kind for f in found}
         outside = kinds & {LANE_INVASION, OFF_ROAD}
         if outside and len(self._positions):
@@ -184,12 +213,12 @@ class RouteTask(base.Task):
         for f in found:
             if f.kind in self._active:
                 continue
-            if f.kind == COLLISION_LAYOUT and self._last_collision is not None:
-                t0, p0 = self._last_collision
+            if f.kind in COLLISIONS and f.kind in self._last_collision:
+                t0, p0 = self._last_collision[f.kind]
                 if t - t0 < 5.0 and np.linalg.norm(np.asarray(f.position) - p0) < 5.0:
                     continue
-            if f.kind == COLLISION_LAYOUT:
-                self._last_collision = (t, np.asarray(f.position))
+            if f.kind in COLLISIONS:
+                self._last_collision[f.kind] = (t, np.asarray(f.position))
             new.append(f)
         self._active = kinds
         return new
@@ -237,7 +266,7 @@ class RouteTask(base.Task):
         w = self.world
         obs = collections.OrderedDict()
         if self.rig is not None:
-            obs["cameras"] = self.rig.render(physics.data.ptr)
+            obs["cameras"] = self.rig.render(physics.data.ptr, self.decor)
         obs["speed"] = np.array([w.forward_speed], dtype=np.float32)
         target_index = self.tracker.next_target()
         target = self.route.sparse[target_index]
@@ -266,8 +295,10 @@ class RouteTask(base.Task):
         """Everything the current episode changed in the task (picklable; the physics apart)."""
         state = {k: copy.deepcopy(getattr(self, k)) for k in _EPISODE_FIELDS if hasattr(self, k)}
         state["tracker"] = (self.tracker.crossed, self.tracker.s, self.tracker.lateral)
-        state["monitor"] = (self.monitor.start_time, self.monitor.still_since)
+        state["monitor"] = self.monitor.state
         state["random"] = self.random.get_state()
+        if self.traffic is not None:
+            state["traffic"] = self.traffic.get_state()
         return state
 
     def set_state(self, state: dict):
@@ -277,14 +308,43 @@ class RouteTask(base.Task):
             if k in state:
                 setattr(self, k, copy.deepcopy(state[k]))
         self.tracker.crossed, self.tracker.s, self.tracker.lateral = state["tracker"]
-        self.monitor.start_time, self.monitor.still_since = state["monitor"]
+        self.monitor.state = state["monitor"]
         self.random.set_state(state["random"])
+        if self.traffic is not None:
+            self.traffic.set_state(state["traffic"])
+            self.world.set_vehicle_poses(self.traffic.poses())
 
     @property
     def status(self) -> str:
         if self._ended_by:
             return "failed: " + self._ended_by
         return "completed" if self.tracker.done else "running"
+
+
+class LightingDecor:
+    """Applies the task's current look (mjdrive.lighting) before every frame."""
+
+    def __init__(self, task):
+        self.task = task
+
+    def apply(self, model):
+        self.task.look.apply(model)
+
+    def apply_renderer(self, renderer):
+        self.task.look.apply_renderer(renderer)
+
+
+class TrafficDecor:
+    """Lights the signal lamps of the render model for the traffic's current time."""
+
+    def __init__(self, traffic, lamps):
+        self.traffic, self.lamps = traffic, lamps
+
+    def apply(self, model):
+        self.lamps.apply(model, self.traffic.lights.head_states(self.traffic.time))
+
+    def apply_renderer(self, renderer):
+        pass
 
 
 class RouteEnvironment(control.Environment):

@@ -122,7 +122,8 @@ def _dm_env_test(domain: str, task: str) -> type:
     def make_object_under_test(self):
         return mjdrive.tasks.load(domain, task, seed=0, **SMALL)
 
-    name = "".join(part.capitalize() for part in task.split("_")) + "DmEnvTest"
+    town = "" if domain == mjdrive.tasks.DOMAIN else domain.capitalize()
+    name = town + "".join(part.capitalize() for part in task.split("_")) + "DmEnvTest"
     return type(name, (test_utils.EnvironmentTestMixin, unittest.TestCase),
                 {"make_object_under_test": make_object_under_test})
 
@@ -130,12 +131,16 @@ def _dm_env_test(domain: str, task: str) -> type:
 for _domain, _task in ALL_TASKS:
     _cls = _dm_env_test(_domain, _task)
     globals()[_cls.__name__] = _cls
+del _cls  # collected under its own name only
 
 
 def test_the_suite_is_tagged_and_loads_as_dm_control_does():
     assert set(mjdrive.tasks.SUITE.tagged("paper")) == {"short_route", "long_route"}
-    assert set(mjdrive.tasks.SUITE.tagged("generalisation")) == {"random_route"}
-    assert ALL_TASKS == tuple(("town01", t) for t in TASK_NAMES)
+    assert set(mjdrive.tasks.SUITE.tagged("generalisation")) == {"random_route", "random_route_traffic"}
+    assert set(mjdrive.tasks.SUITE.tagged("traffic")) == {"short_route_traffic", "long_route_traffic",
+                                                          "random_route_traffic"}
+    assert ALL_TASKS == tuple(("town01", t) for t in TASK_NAMES) + (("town02", "random_route"),
+                                                                  ("town02", "random_route_traffic"))
     a = mjdrive.tasks.load("town01", "short_route", seed=0, cameras=False)
     b = mjdrive.tasks.load("short_route", seed=0, config=mjdrive.tasks.TaskConfig(cameras=False))
     c = mjdrive.tasks.short_route(seed=0, cameras=False)

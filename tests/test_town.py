@@ -92,3 +92,34 @@ def test_static_geometry_is_merged_and_culled():
         assert rig.renderer.scene.ngeom < 150
     rig.culler.restore(m)
     rig.close()
+
+
+def test_town02_is_a_smaller_other_town_that_holds_every_held_out_route(town01):
+    from mjdrive.route import EVAL_SEEDS, RANDOM_ROUTE_LENGTH, random_route
+
+    spec = get_town("town02")
+    assert spec.grid != town01.spec.grid and spec.seed != town01.spec.seed
+    net = RoadNetwork(spec)
+    extent = np.ptp([net.node_position(n) for n in net.nodes], axis=0)
+    assert np.all(extent <= 200.0) and np.all(extent > 150.0)  # CARLA's Town02 is about 200 x 200 m
+    assert np.all(np.ptp([town01.node_position(n) for n in town01.nodes], axis=0) > 1000.0)
+    assert len(generate_buildings(net)) != len(generate_buildings(town01))
+    routes = [random_route(net, s) for s in EVAL_SEEDS]
+    assert all(RANDOM_ROUTE_LENGTH[0] <= r.length <= RANDOM_ROUTE_LENGTH[1] and r.turns for r in routes)
+    assert len({round(r.length, 3) for r in routes}) == len(routes)  # twenty different routes
+    assert [r.dense.tolist() for r in routes[:3]] != [random_route(town01, s).dense.tolist() for s in EVAL_SEEDS[:3]]
+
+
+def test_the_expert_drives_town02_held_out_routes_without_infraction():
+    import mjdrive.tasks
+    from mjdrive.evaluate import ExpertAgent, run_episode
+    from mjdrive.scoring import score_episode
+
+    env = mjdrive.tasks.load("town02", "random_route", seed=0, split="eval", cameras=False, protocol="leaderboard")
+    agent = ExpertAgent()
+    agent.setup({"seed": 0})
+    for k in range(4):
+        record, status = run_episode(env, agent, seed=k)
+        assert record.route.name == f"random_route_{1_000_000 + k}"
+        assert status == "completed" and not record.infractions, (k, status, record.infractions[:1])
+        assert score_episode(record)["driving_score"] == 100.0

@@ -66,8 +66,11 @@ class TownSpec:
 TOWNS: dict[str, TownSpec] = {
     # Large enough for the paper's long route: 2.5 km with four turns and few junctions crossed.
     "town01": TownSpec(seed=1, grid=(4, 5), block_length=400.0),
-    # A small town for quick tests and pictures.
-    "town02": TownSpec(seed=2, grid=(3, 3), block_length=120.0),
+    # The held-out town (CARLA's Town02 to our Town01): a different, smaller layout of the same
+    # kind, ~195 x 195 m like CARLA's Town02 (~200 x 200 m), short blocks (65 m between
+    # intersection centres, 46 m of road between junctions) and denser buildings, from its own
+    # seed. All 20 held-out random routes (EVAL_SEEDS) fit: 210-430 m, two to six turns.
+    "town02": TownSpec(seed=2, grid=(4, 4), block_length=65.0, building_density=0.9),
 }
 
 
