@@ -34,17 +34,21 @@ from mjdrive.world import World, compiled_model
 
 
 def interpolate_poses(start, end, n: int):
-    """n poses (x, y, z, heading) from just after `start` to `end`; a vehicle that jumped more
-    than 5 m (respawned) goes straight to its new pose."""
+    """Mocap positions (n, N, 3) and quaternions (n, N, 4) from just after `start` to `end`
+    (rows x, y, z, heading, as Traffic.poses); a vehicle that jumped more than 5 m (respawned)
+    goes straight to its new pose."""
     import numpy as np
 
     delta = end - start
     delta[:, 3] = (delta[:, 3] + np.pi) % (2 * np.pi) - np.pi
+    fractions = np.arange(1, n + 1)[:, None, None] / n
+    poses = start[None] + delta[None] * fractions
     jumped = np.hypot(delta[:, 0], delta[:, 1]) > 5.0
-    for k in range(1, n + 1):
-        poses = start + delta * (k / n)
-        poses[jumped] = end[jumped]
-        yield poses
+    poses[:, jumped] = end[jumped]
+    half = poses[..., 3] / 2
+    quaternions = np.zeros(poses.shape[:2] + (4,))
+    quaternions[..., 0], quaternions[..., 3] = np.cos(half), np.sin(half)
+    return poses[..., :3].copy(), quaternions
 
 
 class DrivingPhysics(mujoco.Physics):
@@ -108,14 +112,33 @@ class DrivingPhysics(mujoco.Physics):
             else:
                 # the other vehicles move a little every substep: a mocap body that jumped a whole
                 # control period (up to a metre) into the car would hit it with a spring's force
-                for poses in interpolate_poses(*motion, nstep):
-                    self.car.set_vehicle_poses(poses)
-                    super().step(1)
+                positions, quaternions = interpolate_poses(*motion, nstep)
+                rows = self.car.vehicle_mocap[:positions.shape[1]]
+                mocap_pos, mocap_quat = self.data.ptr.mocap_pos, self.data.ptr.mocap_quat
+                with self.check_invalid_state():
+                    for k in range(nstep):
+                        mocap_pos[rows], mocap_quat[rows] = positions[k], quaternions[k]
+                        self._substep()
         except control.PhysicsError as exc:
             self.divergence = str(exc)
             return
         if self.car.is_unstable():
             self.divergence = "the car's state became non-finite or ran away (|qvel| > 1e3)"
+
+    def _substep(self) -> None:
+        """One substep as dm_control's (legacy) `step(1)` takes it: mj_step2, then mj_step1, so
+        positions and sensors are up to date after it; without its per-call wrapping."""
+        import mujoco as mj
+
+        m, d = self.model.ptr, self.data.ptr
+        if not self.legacy_step:
+            mj.mj_step(m, d)
+        elif m.opt.integrator == mj.mjtIntegrator.mjINT_RK4:
+            mj.mj_step(m, d)
+            mj.mj_step1(m, d)
+        else:
+            mj.mj_step2(m, d)
+            mj.mj_step1(m, d)
 
     def reset(self, keyframe_id=None):
         self.divergence = None

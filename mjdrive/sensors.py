@@ -12,6 +12,10 @@ from mjdrive._gl import check_rendering_possible, rendering_error
 from mjdrive.errors import UsageError
 
 CAMERA_NAMES = ("cam_left", "cam_center", "cam_right")
+# Draw distance of the other vehicles and the signal heads, metres: a car at 150 m is about two
+# pixels wide in a 256-pixel image, and every drawn geom costs a CPU rasteriser its vertices
+# (see ChunkCuller).
+SMALL_RANGE = 150.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,34 +204,48 @@ class ChunkCuller:
 
     HIDDEN_GROUP = 5
 
-    def __init__(self, model, config: CameraConfig, max_range: float = 300.0):
+    def __init__(self, model, config: CameraConfig, max_range: float = 300.0, small_range: float = SMALL_RANGE):
         import mujoco
 
         from mjdrive.town.mjcf import CHUNK_PREFIX
+        from mjdrive.traffic_mjcf import SIGNAL_PREFIX, VEHICLE_PREFIX
 
         names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(model.ngeom)]
         self.ids = np.array([g for g, n in enumerate(names) if n.startswith(CHUNK_PREFIX)], dtype=int)
         self.centres = model.geom_pos[self.ids, :2].copy()  # static world geoms: pos is the pose
         self.radii = model.geom_rbound[self.ids].copy()
         self.groups = model.geom_group[self.ids].copy()
+        # the other vehicles' and the signal heads' drawn geoms: small, so drawn to a shorter range
+        self.small_ids = np.array([g for g, n in enumerate(names) if n.startswith((VEHICLE_PREFIX, SIGNAL_PREFIX))
+                                   and model.geom_group[g] != 3], dtype=int)
+        self.small_radii = model.geom_rbound[self.small_ids].copy()
+        self.small_groups = model.geom_group[self.small_ids].copy()
         # half of the horizontal field of view, plus a margin for pitch and roll
         self.half_fov = math.radians(config.fov_deg) / 2 + math.radians(8.0)
         self.max_range = max_range
+        self.small_range = small_range
 
-    def apply(self, model, data, camera_id: int):
-        if not len(self.ids):
-            return
-        pos = data.cam_xpos[camera_id, :2]
-        fwd = -data.cam_xmat[camera_id].reshape(3, 3)[:2, 2]  # cameras look along their -z
-        v = self.centres - pos
+    def _visible(self, pos, fwd, centres, radii, max_range):
+        v = centres - pos
         dist = np.linalg.norm(v, axis=1)
         angle = np.abs(np.arctan2(fwd[0] * v[:, 1] - fwd[1] * v[:, 0], v @ fwd))
-        slack = np.arcsin(np.clip(self.radii / np.maximum(dist, 1e-6), 0.0, 1.0))
-        visible = (dist <= self.radii) | ((angle - slack < self.half_fov) & (dist - self.radii < self.max_range))
-        model.geom_group[self.ids] = np.where(visible, self.groups, self.HIDDEN_GROUP)
+        slack = np.arcsin(np.clip(radii / np.maximum(dist, 1e-6), 0.0, 1.0))
+        return (dist <= radii) | ((angle - slack < self.half_fov) & (dist - radii < max_range))
+
+    def apply(self, model, data, camera_id: int):
+        pos = data.cam_xpos[camera_id, :2]
+        fwd = -data.cam_xmat[camera_id].reshape(3, 3)[:2, 2]  # cameras look along their -z
+        if len(self.ids):
+            visible = self._visible(pos, fwd, self.centres, self.radii, self.max_range)
+            model.geom_group[self.ids] = np.where(visible, self.groups, self.HIDDEN_GROUP)
+        if len(self.small_ids):
+            xpos = data.geom_xpos[self.small_ids]  # they move: where the last kinematics put them
+            visible = self._visible(pos, fwd, xpos[:, :2], self.small_radii, self.small_range) & (xpos[:, 2] > -5.0)
+            model.geom_group[self.small_ids] = np.where(visible, self.small_groups, self.HIDDEN_GROUP)
 
     def restore(self, model):
         model.geom_group[self.ids] = self.groups
+        model.geom_group[self.small_ids] = self.small_groups
 
 
 class ViewRenderer:

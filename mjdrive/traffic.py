@@ -20,6 +20,7 @@ snapshots carry it.
 
 from __future__ import annotations
 
+import bisect
 import copy
 import dataclasses
 import math
@@ -172,9 +173,20 @@ class TrafficLights:
             return AMBER
         return RED
 
+    def head_codes(self, t: float) -> np.ndarray:
+        """Every signal head's state as an index into SIGNAL_STATES (vectorised `state`)."""
+        if not hasattr(self, "_head_rows"):  # (junction, approach, approaches) of each head
+            self._head_rows = np.array([self.approach[lane] for lane, _ in self.heads], dtype=int).reshape(-1, 3)
+        junction, approach, approaches = self._head_rows.T
+        slot = self.timing.slot
+        tau = (t + self.offsets[junction]) % (approaches * slot) - approach * slot
+        green = (tau >= 0.0) & (tau < self.timing.green)
+        amber = (tau >= self.timing.green) & (tau < self.timing.green + self.timing.amber)
+        return np.where(green, 0, np.where(amber, 1, 2))
+
     def head_states(self, t: float) -> list[str]:
         """The state of every signal head (in `heads` order)."""
-        return [self.state(lane, t) for lane, _ in self.heads]
+        return [SIGNAL_STATES[k] for k in self.head_codes(t)]
 
 
 # -- vehicles ------------------------------------------------------------------------------------
@@ -203,12 +215,25 @@ class Traffic:
         lengths = np.array([network.lanes[lid].length for lid in self._road_lanes])
         self._lane_weights = lengths / lengths.sum()
         self.time = 0.0
+        self._geometry: dict[str, tuple] = {}
+
+    def __getstate__(self):  # the geometry cache is rebuilt on demand
+        return {**self.__dict__, "_geometry": {}}
 
     # -- poses -------------------------------------------------------------------------------------
     def pose(self, v: Vehicle) -> tuple[float, float, float]:
-        pl = self.network.lanes[v.lane].polyline
-        p = pl.point_at(v.s)
-        return float(p[0]), float(p[1]), pl.heading_at(min(v.s, pl.length - 1e-6))
+        """(x, y, heading) on the lane centreline; plain floats and bisect, no numpy: the
+        traffic asks for poses ~100 times a step."""
+        geometry = self._geometry.get(v.lane)
+        if geometry is None:
+            pl = self.network.lanes[v.lane].polyline
+            geometry = self._geometry[v.lane] = (pl.s.tolist(), pl.points[:, 0].tolist(), pl.points[:, 1].tolist(),
+                                                 pl.seg_dir[:, 0].tolist(), pl.seg_dir[:, 1].tolist(),
+                                                 pl.headings.tolist())
+        s_list, xs, ys, dxs, dys, headings = geometry
+        i = min(max(bisect.bisect_right(s_list, v.s) - 1, 0), len(headings) - 1)
+        t = min(max(v.s, 0.0), s_list[-1]) - s_list[i]
+        return xs[i] + dxs[i] * t, ys[i] + dys[i] * t, headings[i]
 
     def poses(self) -> np.ndarray:
         """(N, 4) x, y, z, heading of every vehicle (z = HIDDEN_Z for a hidden one)."""
@@ -311,14 +336,16 @@ class Traffic:
             lane = lanes[v.lane]
             if lane.kind == "junction":
                 in_junction.setdefault(lane.junction, set()).add(lane.predecessors[0])
-        accel = np.zeros(len(self.vehicles))
+        n = len(self.vehicles)
+        speeds, desired, gaps, leads = np.zeros(n), np.ones(n), np.full(n, np.inf), np.zeros(n)
         for i, v in enumerate(self.vehicles):
             if v.hidden:
                 continue
             path = self._path(v, c.lookahead)
-            gap, lead_speed = self._leader(v, path, occupancy, in_junction, ego, ego_heading, ego_speed,
-                                           ego_junction)
-            accel[i] = float(idm_acceleration(v.speed, self._desired_speed(v, path), gap, v.speed - lead_speed, c.idm))
+            gaps[i], leads[i] = self._leader(v, path, occupancy, in_junction, ego, ego_heading, ego_speed,
+                                             ego_junction)
+            speeds[i], desired[i] = v.speed, self._desired_speed(v, path)
+        accel = idm_acceleration(speeds, desired, gaps, speeds - leads, c.idm) if n else np.zeros(0)
         self.time += dt
         for i, v in enumerate(self.vehicles):
             if v.hidden:
@@ -392,11 +419,15 @@ class Traffic:
         """The ego car as an obstacle when it is on this vehicle's path ahead (within the lane
         width plus half the ego's width of the centreline)."""
         x, y, h = self.pose(v)
-        if math.hypot(ego[0] - x, ego[1] - y) > self.config.lookahead:
+        dx, dy = ego[0] - x, ego[1] - y
+        if dx * dx + dy * dy > self.config.lookahead ** 2:
             return None
+        lane = self.network.lanes[v.lane]
+        if lane.kind == "road" and dx * math.cos(h) + dy * math.sin(h) < 0.0:
+            return None  # behind the vehicle, on a straight road
         lanes = self.network.lanes
         offset = -v.s
-        half = lanes[v.lane].width / 2 + EGO_WIDTH / 2 - 0.3
+        half = lane.width / 2 + EGO_WIDTH / 2 - 0.3
         for lid in path:
             lane = lanes[lid]
             s, r, _ = lane.polyline.local_coordinates(ego)

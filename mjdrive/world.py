@@ -40,12 +40,14 @@ def build_world_xml(spec: TownSpec, cameras: CameraConfig = CameraConfig(),
     stop lines (drawn only, so only with visuals). With neither, the document is the paper's
     empty town, byte for byte."""
     from mjdrive.traffic import TrafficLights
-    from mjdrive.traffic_mjcf import signal_heads, vehicle_bodies
+    from mjdrive.traffic_mjcf import signal_heads, vehicle_bodies, vehicle_meshes
 
     net = RoadNetwork(spec)
     town = build_town_mjcf(net, visuals)
     signal_assets, signal_geoms = signal_heads(TrafficLights(net)) if lights and visuals else ("", "")
-    vehicles = vehicle_bodies(traffic)
+    vehicles = vehicle_bodies(traffic, visuals)
+    if traffic and visuals:
+        signal_assets = "\n    ".join(a for a in (signal_assets, vehicle_meshes()) if a)
     car = car_lib.car_xml()
     car_body = car.find("worldbody/body")
     for cam in camera_xml(cameras):

@@ -119,7 +119,7 @@ class RouteTask(base.Task):
             if self.traffic is not None and self.traffic.lights is not None and self.render_xml is not None:
                 from mjdrive.traffic_mjcf import SignalLamps
 
-                lamps = SignalLamps(self.render_model, len(self.traffic.lights.heads))
+                lamps = SignalLamps(self.render_model, self.traffic.lights)
                 self.decor += (TrafficDecor(self.traffic, lamps),)
             physics.decor = self.decor
 
@@ -341,7 +341,7 @@ class TrafficDecor:
         self.traffic, self.lamps = traffic, lamps
 
     def apply(self, model):
-        self.lamps.apply(model, self.traffic.lights.head_states(self.traffic.time))
+        self.lamps.apply(model, self.traffic.lights.head_codes(self.traffic.time))
 
     def apply_renderer(self, renderer):
         pass
