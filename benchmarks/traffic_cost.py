@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 import xml.etree.ElementTree as ET
 
 import mjdrive  # noqa: F401  (GL backend first)
@@ -30,16 +29,7 @@ import mjdrive.tasks
 from mjdrive import car as car_lib
 from mjdrive.sensors import CameraConfig, RenderQuality
 from mjdrive.world import SUBSTEPS, build_world_xml
-
-
-def timed(fn, steps: int, repeats: int) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        for _ in range(steps):
-            fn()
-        best = min(best, (time.perf_counter() - t) / steps)
-    return best
+from step_throughput import timed  # benchmarks/ is on the path when this file runs
 
 
 def env_stepper(name: str, size, vehicles: int):
