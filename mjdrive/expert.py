@@ -25,7 +25,7 @@ from mjdrive.car import LENGTH as EGO_LENGTH
 from mjdrive.car import MAX_STEER, WHEELBASE
 from mjdrive.route import JUNCTION_OPTIONS, RoadOption
 from mjdrive.town.geometry import wrap_angle
-from mjdrive.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH
+from mjdrive.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH, holds_at_light
 
 
 def route_half_width(task) -> float:
@@ -92,15 +92,14 @@ class Expert:
 
     def _stop_lines(self, route) -> list[tuple[float, str]]:
         """(route arc length of the line, incoming road lane) of each junction entry on the route."""
-        key = id(route)
-        if getattr(self, "_stops_key", None) != key:
+        if getattr(self, "_stops_route", None) is not route:
             net = self.env.task.network
-            lines = []
+            lines, s = [], 0.0  # the route's path runs along its lanes from the first one's start
             for a, b in zip(route.lane_ids, route.lane_ids[1:]):
+                s += net.lanes[a].length
                 if net.lanes[a].kind == "road" and net.lanes[b].kind == "junction":
-                    s, _, _ = route.path.local_coordinates(net.lanes[a].polyline.points[-1])
                     lines.append((s, a))
-            self._stops_key, self._stops = key, lines
+            self._stops_route, self._stops = route, lines
         return self._stops
 
     def _safe_speed(self, task, speed: float) -> float:
@@ -124,10 +123,8 @@ class Expert:
         for s_line, lane in self._stop_lines(route):
             if s_line < front - 0.5 or s_line > front + c.look_ahead_distance:
                 continue
-            state = traffic.signal(lane)
             distance = s_line - front
-            can_stop = speed ** 2 / (2 * c.amber_deceleration) < distance - 0.5
-            if state == "red" or (state == "amber" and can_stop):
+            if holds_at_light(traffic.signal(lane), speed, distance - 0.5, c.amber_deceleration):
                 obstacles.append((distance - c.stop_margin + c.follow_gap, 0.0))
             break  # only the next junction's light
         safe = math.inf

@@ -90,9 +90,10 @@ class MjDriveEnv(gymnasium.Env):
         if self._renderer is None:
             self._renderer = ViewRenderer(task.render_model, *self.render_size)
         world = task.world
+        # decor: the task's signal lamps and lighting (the render model is shared in a process)
         if self.render_camera == "top_down":
-            return self._renderer.render(world.data, top_down=(*world.position[:2], 60.0))
-        return self._renderer.render(world.data, "chase")
+            return self._renderer.render(world.data, top_down=(*world.position[:2], 60.0), decor=task.decor)
+        return self._renderer.render(world.data, "chase", decor=task.decor)
 
     def close(self):
         if self._renderer is not None:

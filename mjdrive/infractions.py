@@ -14,6 +14,7 @@ import dataclasses
 import numpy as np
 
 from mjdrive import car
+from mjdrive.traffic import RED
 from mjdrive.route import ProgressTracker, Route
 
 COLLISION_LAYOUT = "collision_layout"  # buildings, curbs, anything static
@@ -73,20 +74,33 @@ class InfractionMonitor:
         self.time_limit = config.time_limit(route)
         self.reset(0.0)
 
-    def reset(self, start_time: float):
+    def reset(self, start_time: float, world=None):
+        """A new episode at `start_time`, with the car placed in `world` (its front bumper may
+        start inside a junction: that is not entering it)."""
         self.start_time = start_time
         self.still_since = start_time
         self.last_lane: str | None = None  # the road lane the car was last on
         self.front_junction = None  # the junction the car's front bumper is in, if any
+        self.flagged_lane: str | None = None  # the approach whose red light was last run
+        if world is not None:
+            pos = world.position[:2]
+            lane = self.network.lane_at(pos)
+            self.last_lane = lane.id if lane is not None else None
+            self.front_junction = self.network.junction_at(self._front(world, pos))
+
+    @staticmethod
+    def _front(world, pos):
+        heading = world.heading
+        return pos + car.LENGTH / 2 * np.array([np.cos(heading), np.sin(heading)])
 
     @property
     def state(self) -> tuple:
         """What check() remembers between steps (for episode snapshots)."""
-        return self.start_time, self.still_since, self.last_lane, self.front_junction
+        return self.start_time, self.still_since, self.last_lane, self.front_junction, self.flagged_lane
 
     @state.setter
     def state(self, value: tuple):
-        self.start_time, self.still_since, self.last_lane, self.front_junction = value
+        self.start_time, self.still_since, self.last_lane, self.front_junction, self.flagged_lane = value
 
     def _lane_invasion(self, corners, tracker: ProgressTracker) -> bool:
         # Inside junctions there are no markings: turning along the route is no invasion.
@@ -96,22 +110,29 @@ class InfractionMonitor:
         return bool(np.any(np.abs(tracker.lateral_offsets(outside)) > self.lane_half_width))
 
     def _red_light(self, world, traffic, pos) -> str | None:
-        """CARLA's rule: the front of the car enters a signalled junction while its lane's light
-        is red. Returns the detail of the infraction, if one happened this step."""
-        lane = self.network.lane_at(pos)
+        """CARLA's rule: the front of the car enters a signalled junction while the light of the
+        approach it comes from is red (whichever side of the centre line the car is on). Once per
+        approach: a bumper that rocks over the edge while stopped is not a second run. Returns
+        the detail of the infraction, if one happened this step."""
+        net = self.network
+        lane = net.lane_at(pos)
         if lane is not None:
+            if lane.id != self.last_lane:
+                self.flagged_lane = None
             self.last_lane = lane.id
-        heading = world.heading
-        front = pos + car.LENGTH / 2 * np.array([np.cos(heading), np.sin(heading)])
-        junction = self.network.junction_at(front)
+        junction = net.junction_at(self._front(world, pos))
         entered = junction is not None and junction != self.front_junction
         self.front_junction = junction
         if not entered or self.last_lane is None or traffic.lights is None:
             return None
-        last = self.network.lanes[self.last_lane]
-        if last.edge[1] != junction or not traffic.lights.controls(last.id):
+        a, b = net.lanes[self.last_lane].edge
+        if junction not in (a, b):
             return None
-        if traffic.signal(last.id) == "red":
+        approach = net.road_lane_id(a if b == junction else b, junction, net.lanes[self.last_lane].index)
+        if approach == self.flagged_lane or not traffic.lights.controls(approach):
+            return None
+        if traffic.signal(approach) == RED:
+            self.flagged_lane = approach
             return f"entered junction {junction} on red"
         return None
 

@@ -39,16 +39,16 @@ def interpolate_poses(start, end, n: int):
     goes straight to its new pose."""
     import numpy as np
 
+    from mjdrive.traffic import yaw_quaternions
+
     delta = end - start
     delta[:, 3] = (delta[:, 3] + np.pi) % (2 * np.pi) - np.pi
     fractions = np.arange(1, n + 1)[:, None, None] / n
     poses = start[None] + delta[None] * fractions
     jumped = np.hypot(delta[:, 0], delta[:, 1]) > 5.0
     poses[:, jumped] = end[jumped]
-    half = poses[..., 3] / 2
-    quaternions = np.zeros(poses.shape[:2] + (4,))
-    quaternions[..., 0], quaternions[..., 3] = np.cos(half), np.sin(half)
-    return poses[..., :3].copy(), quaternions
+    poses[-1] = end  # exactly where the traffic put them (what World.set_vehicle_poses would write)
+    return poses[..., :3].copy(), yaw_quaternions(poses[..., 3])
 
 
 class DrivingPhysics(mujoco.Physics):
@@ -160,7 +160,11 @@ class DrivingPhysics(mujoco.Physics):
         import mujoco as mj
 
         mirror = self.render_physics
-        if mirror is self:
+        if mirror is self:  # full_model: this model is the one drawn
+            for item in self.decor:
+                item.apply(self.model.ptr)
+            mj.mj_kinematics(self.model.ptr, self.data.ptr)  # the lamps moved
+            mj.mj_camlight(self.model.ptr, self.data.ptr)  # the sun turned
             return self
         src, dst = self.data.ptr, mirror.data.ptr
         dst.qpos[:], dst.qvel[:], dst.time = src.qpos, src.qvel, src.time

@@ -39,6 +39,7 @@ VEHICLE_LENGTH = 4.4
 VEHICLE_WIDTH = 1.8
 VEHICLE_HEIGHT = 1.45
 HIDDEN_Z = -20.0  # where a vehicle waits when no free spawn spot was found (under the ground)
+JUNCTION_CLAIM_DISTANCE = 15.0  # how close to its stop line a vehicle looks at the junction's occupants
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,8 +98,10 @@ class TrafficConfig:
     manager respawns dormant vehicles the same way); in a small town nothing is that far."""
     respawn_min_distance: float = 60.0
     """A respawned vehicle appears at least this far from the ego car..."""
-    respawn_hidden_ahead: float = 120.0
-    """...and not within this distance in front of it (where its cameras would see it appear)."""
+    respawn_hidden_ahead: float = 160.0
+    """...and, unless it is behind the car (more than 105 degrees off its heading), not within
+    this distance: the cameras see 90 degrees either side and draw vehicles to 150 m
+    (sensors.SMALL_RANGE), so they do not see one appear."""
     min_spacing: float = 12.0
     """Minimum distance between a new vehicle and any other, metres."""
     stall_time: float = 90.0
@@ -122,6 +125,20 @@ def idm_equilibrium_gap(v: float, p: IDMConfig = IDMConfig(), v0: float | None =
     """The steady-state gap behind a leader at the same speed v (closed form)."""
     v0 = p.desired_speed if v0 is None else v0
     return (p.min_gap + v * p.time_headway) / math.sqrt(1 - (v / v0) ** p.exponent)
+
+
+def holds_at_light(state: str, speed: float, distance: float, deceleration: float) -> bool:
+    """Stop at a light: on red, and on amber when the line `distance` metres ahead can still be
+    reached braking at `deceleration` (otherwise drive on: entering on amber is allowed)."""
+    return state == RED or (state == AMBER and speed ** 2 / (2 * deceleration) < distance)
+
+
+def yaw_quaternions(headings) -> np.ndarray:
+    """(N, 4) MuJoCo quaternions (w, x, y, z) of rotations by `headings` about z."""
+    half = np.asarray(headings, dtype=np.float64) / 2
+    q = np.zeros(half.shape + (4,))
+    q[..., 0], q[..., 3] = np.cos(half), np.sin(half)
+    return q
 
 
 # -- signals -------------------------------------------------------------------------------------
@@ -161,28 +178,25 @@ class TrafficLights:
         """Whether a signal governs the end of this road lane."""
         return lane_id in self.approach
 
-    def state(self, lane_id: str, t: float) -> str:
-        """The signal facing a road lane at its end (green when no signal governs it)."""
-        if lane_id not in self.approach:
-            return GREEN
-        j, a, n = self.approach[lane_id]
-        tau = (t + self.offsets[j]) % (n * self.timing.slot) - a * self.timing.slot
-        if 0.0 <= tau < self.timing.green:
-            return GREEN
-        if self.timing.green <= tau < self.timing.green + self.timing.amber:
-            return AMBER
-        return RED
-
-    def head_codes(self, t: float) -> np.ndarray:
-        """Every signal head's state as an index into SIGNAL_STATES (vectorised `state`)."""
-        if not hasattr(self, "_head_rows"):  # (junction, approach, approaches) of each head
-            self._head_rows = np.array([self.approach[lane] for lane, _ in self.heads], dtype=int).reshape(-1, 3)
-        junction, approach, approaches = self._head_rows.T
+    def _codes(self, junction, approach, approaches, t: float):
+        """Signal states as indices into SIGNAL_STATES (vectorised over the arrays)."""
         slot = self.timing.slot
         tau = (t + self.offsets[junction]) % (approaches * slot) - approach * slot
         green = (tau >= 0.0) & (tau < self.timing.green)
         amber = (tau >= self.timing.green) & (tau < self.timing.green + self.timing.amber)
         return np.where(green, 0, np.where(amber, 1, 2))
+
+    def state(self, lane_id: str, t: float) -> str:
+        """The signal facing a road lane at its end (green when no signal governs it)."""
+        if lane_id not in self.approach:
+            return GREEN
+        return SIGNAL_STATES[int(self._codes(*self.approach[lane_id], t))]
+
+    def head_codes(self, t: float) -> np.ndarray:
+        """Every signal head's state as an index into SIGNAL_STATES (vectorised `state`)."""
+        if not hasattr(self, "_head_rows"):  # (junction, approach, approaches) of each head
+            self._head_rows = np.array([self.approach[lane] for lane, _ in self.heads], dtype=int).reshape(-1, 3)
+        return self._codes(*self._head_rows.T, t)
 
     def head_states(self, t: float) -> list[str]:
         """The state of every signal head (in `heads` order)."""
@@ -205,8 +219,8 @@ class Traffic:
     """N kinematic vehicles driving the town's lanes with IDM, and the traffic lights."""
 
     def __init__(self, network: RoadNetwork, n: int, lights: bool = True, config: TrafficConfig = TrafficConfig()):
-        if n < 0:
-            raise UsageError(f"traffic must be a number of vehicles >= 0, got {n}")
+        if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 0:
+            raise UsageError(f"traffic must be a number of vehicles >= 0, got {n!r}")
         self.network, self.n, self.config = network, int(n), config
         self.lights = TrafficLights(network, config.signals) if lights else None
         self.vehicles: list[Vehicle] = []
@@ -216,6 +230,7 @@ class Traffic:
         self._lane_weights = lengths / lengths.sum()
         self.time = 0.0
         self._geometry: dict[str, tuple] = {}
+        self._claims: dict = {}  # set by step: who may enter each free junction
 
     def __getstate__(self):  # the geometry cache is rebuilt on demand
         return {**self.__dict__, "_geometry": {}}
@@ -267,10 +282,10 @@ class Traffic:
                 return True
         return False
 
-    def _place(self, v: Vehicle, ego, ego_heading: float, initial: bool) -> bool:
+    def _place(self, v: Vehicle, ego, ego_heading: float, initial: bool, attempts: int = 60) -> bool:
         c = self.config
         fwd = np.array([math.cos(ego_heading), math.sin(ego_heading)])
-        for _ in range(60):
+        for _ in range(attempts):
             lane = self._road_lanes[int(self.rng.choice(len(self._road_lanes), p=self._lane_weights))]
             length = self.network.lanes[lane].length
             if length < 25.0:
@@ -283,8 +298,8 @@ class Traffic:
                 if dist < c.spawn_min_distance or dist > c.neighbourhood:
                     continue
             else:
-                ahead = float(rel @ fwd) > 0.5 * dist
-                if dist < c.respawn_min_distance or dist > c.neighbourhood or (ahead and dist < c.respawn_hidden_ahead):
+                seen = float(rel @ fwd) > -0.26 * dist  # within 105 degrees of the heading
+                if dist < c.respawn_min_distance or dist > c.neighbourhood or (seen and dist < c.respawn_hidden_ahead):
                     continue
             if self._occupied(p, skip=v):
                 continue
@@ -310,12 +325,15 @@ class Traffic:
         return [v.lane] + v.plan
 
     def _desired_speed(self, v: Vehicle, path: list[str]) -> float:
+        """v0: the turn speed on a turning connector; before one, the speed from which the vehicle
+        reaches it braking at b (a sudden drop of v0 would make IDM brake at its limit)."""
         p, lanes = self.config.idm, self.network.lanes
         ahead = -v.s
         for lid in path:
             lane = lanes[lid]
             if lane.turn in ("left", "right") and ahead < p.slow_down_distance:
-                return p.turn_speed
+                reach = math.sqrt(p.turn_speed ** 2 + 2 * p.comfortable_deceleration * max(ahead, 0.0))
+                return min(p.desired_speed, reach)
             ahead += lane.length
             if ahead > p.slow_down_distance:
                 break
@@ -328,14 +346,19 @@ class Traffic:
         ego = np.asarray(ego_position[:2], dtype=np.float64)
         ego_junction = self.network.junction_at(ego)
         occupancy: dict[str, list[tuple[float, float]]] = {}
-        in_junction: dict[Node, set[str]] = {}
+        in_junction: dict[Node, set[Node]] = {}  # junction -> approaches (source nodes) inside it
+        claims: dict[Node, tuple[float, Node]] = {}  # free junction -> (distance, approach) nearest it
         for v in self.vehicles:
             if v.hidden:
                 continue
             occupancy.setdefault(v.lane, []).append((v.s, v.speed))
             lane = lanes[v.lane]
             if lane.kind == "junction":
-                in_junction.setdefault(lane.junction, set()).add(lane.predecessors[0])
+                in_junction.setdefault(lane.junction, set()).add(lanes[lane.predecessors[0]].edge[0])
+            elif lane.length - v.s < JUNCTION_CLAIM_DISTANCE and not self._held_by_light(v, lane):
+                claim = (lane.length - v.s, lane.edge[0])
+                claims[lane.edge[1]] = min(claims.get(lane.edge[1], claim), claim)
+        self._claims = claims
         n = len(self.vehicles)
         speeds, desired, gaps, leads = np.zeros(n), np.ones(n), np.full(n, np.inf), np.zeros(n)
         for i, v in enumerate(self.vehicles):
@@ -348,8 +371,8 @@ class Traffic:
         accel = idm_acceleration(speeds, desired, gaps, speeds - leads, c.idm) if n else np.zeros(0)
         self.time += dt
         for i, v in enumerate(self.vehicles):
-            if v.hidden:
-                if not self._place(v, ego, ego_heading, initial=False):
+            if v.hidden:  # retried every step, a few draws at a time
+                if not self._place(v, ego, ego_heading, initial=False, attempts=8):
                     continue
                 v.respawns += 1
                 continue
@@ -402,18 +425,29 @@ class Traffic:
             best_gap, best_speed = ego_gap
         return best_gap, best_speed
 
+    def _held_by_light(self, v: Vehicle, lane, distance: float | None = None) -> bool:
+        """Whether the light at the end of road `lane` holds vehicle `v` (`distance` from the
+        vehicle's centre to the lane's end; default: from its arc length)."""
+        if self.lights is None or not self.lights.controls(lane.id):
+            return False
+        distance = lane.length - v.s if distance is None else distance
+        return holds_at_light(self.lights.state(lane.id, self.time), v.speed, distance - VEHICLE_LENGTH / 2,
+                              self.config.idm.comfortable_deceleration)
+
     def _must_stop(self, lane_id, junction, v: Vehicle, distance, in_junction, ego_junction) -> bool:
-        """Whether to hold at the end of road lane `lane_id` before `junction`."""
-        if self.lights is not None and self.lights.controls(lane_id):
-            state = self.lights.state(lane_id, self.time)
-            stopping = v.speed ** 2 / (2 * self.config.idm.comfortable_deceleration)
-            if state == RED or (state == AMBER and stopping < distance - VEHICLE_LENGTH / 2):
-                return True
-        # a junction still crossed by a car from another approach (or by the ego car) is not entered
-        others = in_junction.get(junction, set()) - {lane_id}
-        if distance < 15.0 and (others or ego_junction == junction):
+        """Whether to hold at the end of road lane `lane_id` before `junction`: on red, on amber
+        when it can stop, while the junction is crossed by a car from another approach or by the
+        ego car, and (without lights to order them) when a car of another approach is nearer to
+        the free junction."""
+        if self._held_by_light(v, self.network.lanes[lane_id], distance):
             return True
-        return False
+        if distance >= JUNCTION_CLAIM_DISTANCE:
+            return False
+        approach = self.network.lanes[lane_id].edge[0]
+        if in_junction.get(junction, set()) - {approach} or ego_junction == junction:
+            return True
+        claim = self._claims.get(junction)
+        return junction not in in_junction and claim is not None and claim[1] != approach
 
     def _ego_gap(self, v: Vehicle, path, ego, ego_heading, ego_speed):
         """The ego car as an obstacle when it is on this vehicle's path ahead (within the lane

@@ -180,17 +180,17 @@ class RerunLogger:
         """The other vehicles' boxes and the signal heads' states, at the current time."""
         if traffic is None:
             return
-        from mjdrive.traffic import VEHICLE_HEIGHT, VEHICLE_LENGTH, VEHICLE_WIDTH
+        from mjdrive.traffic import VEHICLE_HEIGHT, VEHICLE_LENGTH, VEHICLE_WIDTH, yaw_quaternions
         from mjdrive.traffic_mjcf import LIT
 
         rr, rec = self.rr, self.rec
         poses = traffic.poses()
         shown = poses[poses[:, 2] > -1.0]
-        half = shown[:, 3] / 2
+        wxyz = yaw_quaternions(shown[:, 3])
         rec.log(f"{self.prefix}/traffic/vehicles", rr.Boxes3D(
             centers=np.c_[shown[:, :2], np.full(len(shown), VEHICLE_HEIGHT / 2)],
             half_sizes=[[VEHICLE_LENGTH / 2, VEHICLE_WIDTH / 2, VEHICLE_HEIGHT / 2]] * len(shown),
-            quaternions=np.c_[np.zeros((len(shown), 2)), np.sin(half), np.cos(half)],
+            quaternions=wxyz[:, [1, 2, 3, 0]],  # rerun wants x, y, z, w
             colors=(90, 110, 140), fill_mode="solid"))
         lights = traffic.lights
         if lights is not None:

@@ -13,6 +13,7 @@ from mjdrive.sensors import CameraConfig, RenderQuality, camera_xml
 from mjdrive.town.mjcf import build_town_mjcf
 from mjdrive.town.network import RoadNetwork
 from mjdrive.town.spec import TownSpec, get_town
+from mjdrive.traffic import yaw_quaternions
 from mjdrive.traffic_mjcf import VEHICLE_PREFIX
 
 CONTROL_HZ = 10
@@ -97,7 +98,9 @@ def world_xml(spec: TownSpec, cameras: CameraConfig, quality: RenderQuality, nam
 
 @functools.lru_cache(maxsize=4)
 def compiled_model(xml: str):
-    """A compiled model per XML, shared (renderers only change visibility groups and restore them)."""
+    """A compiled model per XML, shared by the renderers of a process. They change only what they
+    set again before every frame: visibility groups (restored after it), and the signal lamps and
+    lighting of a task (`RouteTask.decor`)."""
     import mujoco
 
     return mujoco.MjModel.from_xml_string(xml)
@@ -234,9 +237,7 @@ class World:
         self.data.mocap_pos[rows, 0] = poses[:, 0]
         self.data.mocap_pos[rows, 1] = poses[:, 1]
         self.data.mocap_pos[rows, 2] = poses[:, 2]
-        half = poses[:, 3] / 2
-        self.data.mocap_quat[rows] = np.stack([np.cos(half), np.zeros_like(half), np.zeros_like(half),
-                                               np.sin(half)], axis=1)
+        self.data.mocap_quat[rows] = yaw_quaternions(poses[:, 3])
 
     def is_unstable(self) -> bool:
         d = self.data

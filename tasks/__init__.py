@@ -90,6 +90,8 @@ class TaskConfig:
                 raise UsageError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         if not isinstance(self.traffic, (int, np.integer)) or isinstance(self.traffic, bool) or self.traffic < 0:
             raise UsageError(f"traffic must be a number of vehicles >= 0, got {self.traffic!r}")
+        if self.lights is not None and not isinstance(self.lights, bool):
+            raise UsageError(f"lights must be True, False or None (on with traffic), got {self.lights!r}")
         from mjdrive.lighting import LIGHTINGS
 
         if self.lighting not in LIGHTINGS:
@@ -198,7 +200,16 @@ TRAFFIC_DEFAULTS = dict(traffic=20, lights=True, brake=True, infraction_config=I
 
 
 def _traffic_config(config: TaskConfig | None, options: dict) -> TaskConfig:
-    return TaskConfig.make(config or TaskConfig(**TRAFFIC_DEFAULTS), **options)
+    """TRAFFIC_DEFAULTS, under a given config's own settings: a field the config leaves at
+    TaskConfig's default takes the traffic tasks' default (so config=TaskConfig(split="eval")
+    still has traffic), and keyword options override both."""
+    if config is None:
+        base = TaskConfig(**TRAFFIC_DEFAULTS)
+    else:
+        plain = TaskConfig()
+        base = dataclasses.replace(config, **{k: v for k, v in TRAFFIC_DEFAULTS.items()
+                                              if getattr(config, k) == getattr(plain, k)})
+    return TaskConfig.make(base, **options)
 
 
 @SUITE.add("traffic")

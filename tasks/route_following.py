@@ -116,11 +116,8 @@ class RouteTask(base.Task):
                     self.rig.close()
                 self.rig = CameraRig(self.render_model, self.cameras)
             self.decor = (LightingDecor(self),)
-            if self.traffic is not None and self.traffic.lights is not None and self.render_xml is not None:
-                from mjdrive.traffic_mjcf import SignalLamps
-
-                lamps = SignalLamps(self.render_model, self.traffic.lights)
-                self.decor += (TrafficDecor(self.traffic, lamps),)
+            if self.traffic is not None and self.traffic.lights is not None:
+                self.decor += (TrafficDecor(self.traffic),)
             physics.decor = self.decor
 
     def initialize_episode(self, physics):
@@ -150,7 +147,7 @@ class RouteTask(base.Task):
             self.world.set_vehicle_poses(self.traffic.poses())
             physics.forward()
         self.tracker.reset(start)
-        self.monitor.reset(0.0)
+        self.monitor.reset(0.0, self.world)
         self.step_count = 0
         self.infractions: list[Infraction] = []
         self.new_points = 0
@@ -185,7 +182,7 @@ class RouteTask(base.Task):
             w = self.world
             start = self.traffic.poses()
             self.traffic.step(SUBSTEPS * physics.model.opt.timestep, w.position, w.heading, w.forward_speed)
-            physics.vehicle_motion = (start, self.traffic.poses())
+            physics.vehicle_motion = (start, self.traffic.poses())  # moved a little every substep
 
     def after_step(self, physics):
         if physics.divergence:
@@ -335,13 +332,20 @@ class LightingDecor:
 
 
 class TrafficDecor:
-    """Lights the signal lamps of the render model for the traffic's current time."""
+    """Lights the signal lamps of the model drawn, for the traffic's current time (the lamps'
+    geoms are looked up in the first model drawn: no model is compiled for a task that draws
+    nothing)."""
 
-    def __init__(self, traffic, lamps):
-        self.traffic, self.lamps = traffic, lamps
+    def __init__(self, traffic):
+        self.traffic = traffic
+        self._lamps = None  # (model, SignalLamps)
 
     def apply(self, model):
-        self.lamps.apply(model, self.traffic.lights.head_codes(self.traffic.time))
+        from mjdrive.traffic_mjcf import SignalLamps
+
+        if self._lamps is None or self._lamps[0] is not model:
+            self._lamps = (model, SignalLamps(model, self.traffic.lights))
+        self._lamps[1].apply(model, self.traffic.lights.head_codes(self.traffic.time))
 
     def apply_renderer(self, renderer):
         pass

@@ -288,4 +288,76 @@ def test_stalled_and_far_vehicles_are_respawned_near_the_ego_out_of_its_sight(to
         rel = np.array([x, y]) - ego
         d = float(np.hypot(*rel))
         assert config.respawn_min_distance <= d <= config.neighbourhood
-        assert not (rel @ fwd > 0.5 * d and d < config.respawn_hidden_ahead)
+        assert rel @ fwd < -0.26 * d or d >= config.respawn_hidden_ahead  # behind it, or beyond the draw distance
+
+
+def test_a_traffic_task_given_a_config_keeps_its_traffic():
+    from mjdrive.tasks import TRAFFIC_DEFAULTS, TaskConfig
+
+    env = mjdrive.tasks.load("random_route_traffic", config=TaskConfig(split="eval", cameras=False))
+    assert env.task.traffic is not None and env.task.traffic.n == TRAFFIC_DEFAULTS["traffic"]
+    assert env.task.brake and env.action_spec().shape == (3,)
+    assert mjdrive.tasks.load("short_route_traffic", cameras=False, traffic=5).task.traffic.n == 5
+    with pytest.raises(ValueError, match="lights must be True, False or None"):
+        mjdrive.tasks.load("short_route", lights="no")
+
+
+def test_starting_with_the_bumper_past_a_red_stop_line_is_no_infraction_and_running_it_on_the_left_is():
+    env = mjdrive.tasks.load("short_route", cameras=False, lights=True)
+    env.reset()
+    task = env.task
+    lane_id, lane = _signalled_approach(env)
+    _set_signal(task.traffic, lane_id, RED)
+    u = lane.polyline.seg_dir[-1]
+    # placed with the front bumper 0.5 m into the junction, as a training restart may place it
+    x, y = lane.polyline.points[-1] + u * (0.5 - EGO_LENGTH / 2)
+    env.physics.place_car(x, y, lane.polyline.headings[-1])
+    task.monitor.reset(0.0, task.world)
+    assert not [f for f in task.monitor.check(task.world, task.tracker, 1, 0.0, task.traffic) if f.kind == RED_LIGHT]
+    # the same approach driven on the wrong side of the centre line: still that approach's light
+    left = np.array([-u[1], u[0]])
+    found = []
+    for k, s in enumerate(np.arange(-15.0, 1.0, 0.5)):
+        x, y = lane.polyline.points[-1] + u * (s - EGO_LENGTH / 2) + left * 3.0
+        env.physics.place_car(x, y, lane.polyline.headings[-1])
+        if k == 0:
+            task.monitor.reset(0.0, task.world)
+        found += [f for f in task.monitor.check(task.world, task.tracker, k, 0.1 * k, task.traffic)
+                  if f.kind == RED_LIGHT]
+    assert len(found) == 1
+
+
+def test_idm_slows_for_a_turn_gently(town01):
+    """v0 falls to the turn speed along a profile IDM can follow at b, not in one step."""
+    road = town01.lanes[town01.road_lane_id((1, 1), (1, 2), 0)]
+    turn = next(lid for lid in road.successors if town01.lanes[lid].turn == "left")
+    traffic = Traffic(town01, 0, lights=False)
+    traffic.reset(0, (0.0, 0.0, 0.0))
+    traffic.vehicles = [Vehicle(lane=road.id, s=road.length - 60.0, speed=8.0, plan=[turn])]
+    speeds = []
+    for _ in range(100):
+        traffic.step(0.1, (-1e4, -1e4), 0.0, 0.0)
+        speeds.append(traffic.vehicles[0].speed)
+        if traffic.vehicles[0].lane != road.id:
+            break
+    decelerations = -np.diff(speeds) / 0.1
+    assert decelerations.max() < 2 * IDMConfig().comfortable_deceleration  # not the 8 m/s² cap
+    assert speeds[-1] < 0.75 * IDMConfig().desired_speed  # IDM's free-road term lags v0 a little
+
+
+def test_without_lights_one_approach_at_a_time_enters_a_free_junction(town01):
+    node = next(n for n in town01.nodes if len(town01.neighbours(n)) == 4)
+    a, b = town01.neighbours(node)[:2]
+    traffic = Traffic(town01, 0, lights=False)
+    traffic.reset(0, (0.0, 0.0, 0.0))
+    lanes = [town01.lanes[town01.road_lane_id(src, node, 0)] for src in (a, b)]
+    traffic.vehicles = [Vehicle(lane=lane.id, s=lane.length - 12.0, speed=4.0) for lane in lanes]
+    inside_together = entered = 0
+    for _ in range(200):
+        traffic.step(0.1, (-1e4, -1e4), 0.0, 0.0)
+        inside = [town01.lanes[v.lane].junction == node for v in traffic.vehicles]
+        inside_together += all(inside)
+        entered = max(entered, sum(inside))
+    assert entered == 1 and inside_together == 0
+    assert all(town01.lanes[v.lane].kind == "road" and town01.lanes[v.lane].edge[0] == node
+               for v in traffic.vehicles)  # both crossed in the end
