@@ -52,7 +52,8 @@ def test_version(capsys):
 def test_our_errors_are_one_line_and_bugs_keep_their_traceback(capsys, tmp_path, monkeypatch):
     assert main(["evaluate", "--agent", "expert", "--task", "nope", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["mjdrive evaluate: error: unknown task(s) 'nope'; valid tasks: short_route, long_route, random_route"]
+    assert err == ["mjdrive evaluate: error: unknown task(s) 'nope'; valid tasks: short_route, long_route, random_route, "
+                   "short_route_traffic, long_route_traffic, random_route_traffic"]
 
     def buggy(args):
         return {}["a bug"]

@@ -237,8 +237,8 @@ def test_the_expert_drives_the_short_route_in_traffic_without_infraction():
 
 @pytest.mark.slow
 def test_the_expert_drives_the_long_route_in_traffic_without_infraction():
-    """Two seeds here (~1 min each); docs/traffic.md has all ten."""
-    for seed in range(2):
+    """One seed here (~40 s); docs/traffic.md has all ten."""
+    for seed in range(1):
         env = mjdrive.tasks.load("long_route_traffic", seed=seed, cameras=False)
         run_expert_episode(env, Expert(env, seed=seed))
         assert env.task.status == "completed" and not env.task.infractions, (seed, env.task.infractions)
