@@ -161,7 +161,9 @@ def test_gymnasium_ids_come_from_the_registry():
     from mjdrive.gym import IDS
 
     assert IDS == {"mjdrive/ShortRoute-v0": "short_route", "mjdrive/LongRoute-v0": "long_route",
-                   "mjdrive/RandomRoute-v0": "random_route"}
+                   "mjdrive/RandomRoute-v0": "random_route", "mjdrive/ShortRouteTraffic-v0": "short_route_traffic",
+                   "mjdrive/LongRouteTraffic-v0": "long_route_traffic",
+                   "mjdrive/RandomRouteTraffic-v0": "random_route_traffic"}
     assert sorted(IDS.values()) == sorted(TASK_NAMES)
 
 
