@@ -361,3 +361,22 @@ def test_without_lights_one_approach_at_a_time_enters_a_free_junction(town01):
     assert entered == 1 and inside_together == 0
     assert all(town01.lanes[v.lane].kind == "road" and town01.lanes[v.lane].edge[0] == node
                for v in traffic.vehicles)  # both crossed in the end
+
+
+def test_the_gymnasium_picture_shows_the_task_s_look_and_lamps():
+    """render() applies the task's decor: a dusk env drawn after a default one in the same
+    process is darker (the render model is shared), and the default one is unchanged by it."""
+    import gymnasium
+
+    import mjdrive.gym
+
+    mjdrive.gym.register_envs()
+    plain = gymnasium.make("mjdrive/ShortRouteTraffic-v0", render_mode="rgb_array", cameras=False)
+    dusk = gymnasium.make("mjdrive/ShortRouteTraffic-v0", render_mode="rgb_array", cameras=False, lighting="dusk")
+    plain.reset(seed=0)
+    dusk.reset(seed=0)
+    before = plain.render().astype(float)
+    dark = dusk.render().astype(float)
+    after = plain.render().astype(float)
+    assert dark.mean() < 0.8 * before.mean()
+    np.testing.assert_array_equal(before, after)
