@@ -109,10 +109,7 @@ class Expert:
         front = s_ego + EGO_LENGTH / 2
         obstacles = []  # (bumper gap, speed along the route)
         pos = task.world.position[:2]
-        window = route.path.s
-        lo = max(0, int(np.searchsorted(window, s_ego - 5.0)) - 1)
-        hi = min(len(window) - 1, int(np.searchsorted(window, s_ego + c.look_ahead_distance)) + 1)
-        segments = slice(lo, max(hi, lo + 1))
+        segments = route.path.segment_window(s_ego - 5.0, s_ego + c.look_ahead_distance)
         for x, y, v, h in traffic.obstacles():
             if math.hypot(x - pos[0], y - pos[1]) > c.look_ahead_distance + 5.0:
                 continue

@@ -245,10 +245,7 @@ class ProgressTracker:
         self.lateral = 0.0
 
     def _window(self) -> slice:
-        ps = self.route.path.s
-        lo = max(0, int(np.searchsorted(ps, self.s - self.window[0])) - 1)
-        hi = min(len(ps) - 1, int(np.searchsorted(ps, self.s + self.window[1])) + 1)
-        return slice(lo, max(hi, lo + 1))
+        return self.route.path.segment_window(self.s - self.window[0], self.s + self.window[1])
 
     def project(self, position):
         """(s, r) of a position, searched near the current progress."""

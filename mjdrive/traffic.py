@@ -163,7 +163,8 @@ class TrafficLights:
                     self.approach[lane] = (j, a, len(order))
                     if k == network.spec.lanes_per_direction - 1:
                         self.heads.append((lane, j))
-        self._index = {node: j for j, node in enumerate(self.junctions)}
+        # (junction, approach, approaches) of each head, for head_codes
+        self._head_rows = np.array([self.approach[lane] for lane, _ in self.heads], dtype=int).reshape(-1, 3)
 
     def reset(self, rng: np.random.Generator):
         """Draw each junction's cycle offset."""
@@ -194,8 +195,6 @@ class TrafficLights:
 
     def head_codes(self, t: float) -> np.ndarray:
         """Every signal head's state as an index into SIGNAL_STATES (vectorised `state`)."""
-        if not hasattr(self, "_head_rows"):  # (junction, approach, approaches) of each head
-            self._head_rows = np.array([self.approach[lane] for lane, _ in self.heads], dtype=int).reshape(-1, 3)
         return self._codes(*self._head_rows.T, t)
 
     def head_states(self, t: float) -> list[str]:
@@ -230,7 +229,6 @@ class Traffic:
         self._lane_weights = lengths / lengths.sum()
         self.time = 0.0
         self._geometry: dict[str, tuple] = {}
-        self._claims: dict = {}  # set by step: who may enter each free junction
 
     def __getstate__(self):  # the geometry cache is rebuilt on demand
         return {**self.__dict__, "_geometry": {}}
@@ -358,14 +356,13 @@ class Traffic:
             elif lane.length - v.s < JUNCTION_CLAIM_DISTANCE and not self._held_by_light(v, lane):
                 claim = (lane.length - v.s, lane.edge[0])
                 claims[lane.edge[1]] = min(claims.get(lane.edge[1], claim), claim)
-        self._claims = claims
         n = len(self.vehicles)
         speeds, desired, gaps, leads = np.zeros(n), np.ones(n), np.full(n, np.inf), np.zeros(n)
         for i, v in enumerate(self.vehicles):
             if v.hidden:
                 continue
             path = self._path(v, c.lookahead)
-            gaps[i], leads[i] = self._leader(v, path, occupancy, in_junction, ego, ego_heading, ego_speed,
+            gaps[i], leads[i] = self._leader(v, path, occupancy, in_junction, claims, ego, ego_heading, ego_speed,
                                              ego_junction)
             speeds[i], desired[i] = v.speed, self._desired_speed(v, path)
         accel = idm_acceleration(speeds, desired, gaps, speeds - leads, c.idm) if n else np.zeros(0)
@@ -398,7 +395,8 @@ class Traffic:
             v.s -= lanes[v.lane].length
             v.lane = v.plan.pop(0)
 
-    def _leader(self, v: Vehicle, path, occupancy, in_junction, ego, ego_heading, ego_speed, ego_junction):
+    def _leader(self, v: Vehicle, path, occupancy, in_junction, claims, ego, ego_heading, ego_speed,
+                ego_junction):
         """(bumper gap, speed) of the nearest obstacle along the path: vehicle, ego car or a stop line."""
         c, lanes = self.config, self.network.lanes
         best_gap, best_speed = math.inf, 0.0
@@ -413,7 +411,7 @@ class Traffic:
                     best_gap, best_speed = d - VEHICLE_LENGTH, speed
             end = offset + lane.length
             if lane.kind == "road" and k + 1 < len(path) and end < c.lookahead:
-                if self._must_stop(lane.id, lanes[path[k + 1]].junction, v, end, in_junction, ego_junction):
+                if self._must_stop(lane.id, lanes[path[k + 1]].junction, v, end, in_junction, claims, ego_junction):
                     gap = end - VEHICLE_LENGTH / 2 - 1.0  # front bumper a metre before the line
                     if gap < best_gap:
                         best_gap, best_speed = max(gap, 0.0), 0.0
@@ -434,7 +432,7 @@ class Traffic:
         return holds_at_light(self.lights.state(lane.id, self.time), v.speed, distance - VEHICLE_LENGTH / 2,
                               self.config.idm.comfortable_deceleration)
 
-    def _must_stop(self, lane_id, junction, v: Vehicle, distance, in_junction, ego_junction) -> bool:
+    def _must_stop(self, lane_id, junction, v: Vehicle, distance, in_junction, claims, ego_junction) -> bool:
         """Whether to hold at the end of road lane `lane_id` before `junction`: on red, on amber
         when it can stop, while the junction is crossed by a car from another approach or by the
         ego car, and (without lights to order them) when a car of another approach is nearer to
@@ -446,7 +444,7 @@ class Traffic:
         approach = self.network.lanes[lane_id].edge[0]
         if in_junction.get(junction, set()) - {approach} or ego_junction == junction:
             return True
-        claim = self._claims.get(junction)
+        claim = claims.get(junction)
         return junction not in in_junction and claim is not None and claim[1] != approach
 
     def _ego_gap(self, v: Vehicle, path, ego, ego_heading, ego_speed):

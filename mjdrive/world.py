@@ -206,30 +206,24 @@ class World:
         return np.array([c + f * hl + left * hw, c - f * hl + left * hw,
                          c - f * hl - left * hw, c + f * hl - left * hw])
 
-    def static_contacts(self) -> list[tuple[str, np.ndarray]]:
-        """(kind, position) of each contact between the car and a curb or building."""
+    def _car_contacts(self, kinds):
+        """(other geom, position) of each contact between the car and a geom of `kinds`."""
         d = self.data
-        out = []
         for i in range(d.ncon):
             g1, g2 = d.contact.geom1[i], d.contact.geom2[i]
             for a, b in ((g1, g2), (g2, g1)):
-                if self.car_geom[a] and self.geom_kind[b] in (1, 2):
-                    kind = "curb" if self.geom_kind[b] == 1 else "building"
-                    out.append((kind, d.contact.pos[i].copy()))
-        return out
+                if self.car_geom[a] and self.geom_kind[b] in kinds:
+                    yield b, d.contact.pos[i].copy()
+
+    def static_contacts(self) -> list[tuple[str, np.ndarray]]:
+        """(kind, position) of each contact between the car and a curb or building."""
+        return [("curb" if self.geom_kind[b] == 1 else "building", pos) for b, pos in self._car_contacts((1, 2))]
 
     def vehicle_contacts(self) -> list[tuple[int, np.ndarray]]:
         """(vehicle index, position) of each contact between the car and another vehicle."""
-        d = self.data
-        out = []
         if not len(self.vehicle_mocap):
-            return out
-        for i in range(d.ncon):
-            g1, g2 = d.contact.geom1[i], d.contact.geom2[i]
-            for a, b in ((g1, g2), (g2, g1)):
-                if self.car_geom[a] and self.geom_kind[b] == 3:
-                    out.append((int(self.geom_vehicle[b]), d.contact.pos[i].copy()))
-        return out
+            return []
+        return [(int(self.geom_vehicle[b]), pos) for b, pos in self._car_contacts((3,))]
 
     def set_vehicle_poses(self, poses: np.ndarray) -> None:
         """Move the other vehicles: rows (x, y, z, heading) as Traffic.poses gives them."""

@@ -32,6 +32,7 @@ from mjdrive.physics import DrivingPhysics
 from mjdrive.infractions import (COLLISIONS, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE,
                                  ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT, Infraction, InfractionConfig,
                                  InfractionMonitor)
+from mjdrive.lighting import lighting as named_lighting
 from mjdrive.route import ProgressTracker, RoadOption, Route
 from mjdrive.scoring import EpisodeRecord
 from mjdrive.sensors import CameraConfig, CameraRig
@@ -81,8 +82,6 @@ class RouteTask(base.Task):
             raise UsageError(f"end_on has unknown infraction kinds {sorted(unknown)}; kinds: {', '.join(KINDS)}")
         self.end_on = tuple(end_on)
         self.traffic = traffic  # mjdrive.traffic.Traffic, or None: the paper's empty town
-        from mjdrive.lighting import lighting as named_lighting
-
         self.lighting = lighting or "default"  # a name of mjdrive.lighting.LIGHTINGS
         # the look of this episode ("random": drawn at each reset); applied before every frame,
         # since the render model is shared by the environments of a process
@@ -138,9 +137,7 @@ class RouteTask(base.Task):
         physics.place_car(x, y, heading)
         physics.data.time = 0.0
         if self.lighting == "random":
-            from mjdrive.lighting import lighting
-
-            self.look = lighting("random", rng=int(self.random.randint(2**31 - 1)))
+            self.look = named_lighting("random", rng=int(self.random.randint(2**31 - 1)))
         if self.traffic is not None:
             # drawn from the task's random state: the same seed gives the same traffic
             self.traffic.reset(int(self.random.randint(2**31 - 1)), (x, y, heading), 0.0)

@@ -59,6 +59,13 @@ class Polyline:
         cross = d[i, 0] * rel[k, i, 1] - d[i, 1] * rel[k, i, 0]
         return np.sqrt(dist2[k, i]) * np.where(cross >= 0, 1.0, -1.0)
 
+    def segment_window(self, s0: float, s1: float) -> slice:
+        """The segments covering arc lengths [s0, s1] (one more each side), never empty: the
+        `segments` argument of local_coordinates and lateral_offsets."""
+        lo = max(0, int(np.searchsorted(self.s, s0)) - 1)
+        hi = min(len(self.s) - 1, int(np.searchsorted(self.s, s1)) + 1)
+        return slice(lo, max(hi, lo + 1))
+
     def heading_at(self, s: float) -> float:
         i = int(np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.seg_len) - 1))
         return float(self.headings[i])
