@@ -53,7 +53,9 @@ class Encoder(nn.Module):
         for c_out in (32, 64, 128, 256):
             layers += [nn.Conv2d(c_in, c_out, kernel_size=4, stride=2), nn.LeakyReLU()]
             c_in = c_out
-        self.conv = nn.Sequential(*layers)
+        # channels-last (NHWC) convolutions: oneDNN's fast path on CPU, 1.8x the NCHW update
+        # here (benchmarks/learner_update.py); cuDNN takes them too
+        self.conv = nn.Sequential(*layers).to(memory_format=torch.channels_last)
         self.n_features = 256 * h * w + N_MEASUREMENTS
 
     @staticmethod
@@ -64,8 +66,9 @@ class Encoder(nn.Module):
         images = None
         if self.conv is not None:
             cams = obs["cameras"]  # (B, 3 views, H, W, 3) uint8
-            b = cams.shape[0]
-            images = cams.permute(0, 1, 4, 2, 3).reshape(b, 9, cams.shape[2], cams.shape[3]).float() / 255.0
+            b, _, h, w, _ = cams.shape
+            # channel = view * 3 + rgb, laid out channels-last: (B, H, W, 9) seen as (B, 9, H, W)
+            images = cams.permute(0, 2, 3, 1, 4).reshape(b, h, w, 9).permute(0, 3, 1, 2).float() / 255.0
         return images, self.measurements(obs).float()
 
     def features(self, images, measurements) -> torch.Tensor:
