@@ -53,7 +53,10 @@ from mjdrive.errors import MjdriveError, UsageError
 
 # What may differ between a run and its resumption: the budget, and where the learner runs.
 # Where the actors run may change too (the same seeds give the same rollouts on either backend).
-RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_cpus", "actor_gpus")
+# So may the paths of the run and of its dataset, so that a run moved to another folder or machine
+# resumes there: the dataset's content is checked by its fingerprint instead.
+RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_cpus", "actor_gpus", "out",
+                     "dataset")
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 

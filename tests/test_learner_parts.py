@@ -169,3 +169,18 @@ def test_expert_samples_from_disk_equal_those_from_memory(tmp_path):
     np.testing.assert_array_equal(a_act, b_act)
     with pytest.raises(ValueError, match="record the dataset with --width 96 --height 54"):
         ExpertData(tmp_path / "d.h5", {**camera, "width": 96, "height": 54})
+
+
+def test_a_run_resumes_from_another_folder_but_not_with_other_settings_or_data():
+    from mjdrive.agents.learner import _check_resume, _config_dict
+    from mjdrive.errors import UsageError
+
+    trained = BCGAILConfig(out="/old/runs/bcgail", dataset="/old/data/demos.h5").resolved()
+    ck = {"config": _config_dict(trained), "dataset_fingerprint": "abc"}
+    moved = BCGAILConfig(out="/new/runs/bcgail", dataset="/new/data/demos.h5", interactions=10**6).resolved()
+    _check_resume(ck, moved, "abc")  # same content under new paths, a larger budget: resumes
+    with pytest.raises(UsageError, match="other content|not the dataset"):
+        _check_resume(ck, moved, "def")
+    other_lr = BCGAILConfig(out="/new/runs/bcgail", dataset="/new/data/demos.h5", lr=3e-4).resolved()
+    with pytest.raises(UsageError, match="lr"):
+        _check_resume(ck, other_lr, "abc")
