@@ -29,7 +29,7 @@ from dm_env import specs
 
 from mjdrive.car import Controls
 from mjdrive.physics import DrivingPhysics
-from mjdrive.infractions import (COLLISIONS, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE,
+from mjdrive.infractions import (COLLISION_LAYOUT, COLLISIONS, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE,
                                  ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT, Infraction, InfractionConfig,
                                  InfractionMonitor)
 from mjdrive.lighting import lighting as named_lighting
@@ -54,6 +54,20 @@ TRUNCATIONS = (AGENT_BLOCKED, ROUTE_TIMEOUT)
 # changes besides the physics).
 _EPISODE_FIELDS = ("route", "_restart_index", "step_count", "infractions", "new_points", "outside_lanes_m",
                    "_active", "_last_collision", "_ended_by", "_positions", "_times", "_start_index", "look")
+
+
+def _from_older_snapshot(state: dict) -> dict:
+    """A task snapshot written before vehicles and red lights (training checkpoints of longer
+    runs hold them) in today's form: the last collision was the layout's alone, and the monitor
+    held no lane or junction. On the routes of that time, which had no lights or vehicles, the
+    episode then continues exactly as it would have."""
+    state = dict(state)
+    last = state.get("_last_collision")
+    if not isinstance(last, dict):
+        state["_last_collision"] = {} if last is None else {COLLISION_LAYOUT: last}
+    if len(state["monitor"]) == 2:
+        state["monitor"] = (*state["monitor"], None, None, None)
+    return state
 
 
 class RouteTask(base.Task):
@@ -296,6 +310,7 @@ class RouteTask(base.Task):
         return state
 
     def set_state(self, state: dict):
+        state = _from_older_snapshot(state)
         if state["route"] is not self.route:
             self._set_route(state["route"])
         for k in _EPISODE_FIELDS:

@@ -206,19 +206,21 @@ def test_a_snapshot_restores_the_episode_bit_for_bit(name, cameras):
     assert _same(first, [other.step(a) for a in actions[30:]])
 
 
-def test_a_snapshot_from_before_red_lights_still_resumes_on_a_route_without_lights():
-    """Runs checkpointed before red lights were judged hold a 2-entry monitor state (start time,
-    still since); on the paper's routes, which have no lights, they resume to the same steps."""
+def test_a_snapshot_from_before_vehicles_and_red_lights_still_resumes_on_a_route_without_them():
+    """Runs checkpointed before vehicles and red lights hold the older task state: a 2-entry
+    monitor state (start time, still since) and the last layout collision alone (None or one
+    (time, position)). On the paper's routes, which have neither, they resume to the same steps."""
     kw = dict(SMALL, cameras=False, mode="training")
     env = mjdrive.tasks.load("short_route", seed=3, **kw)
     env.reset()
     for _ in range(20):
         env.step(np.array([0.0, 0.6]))
     state = env.get_state()
-    assert len(state["task"]["monitor"]) == 5
-    old = {**state, "task": {**state["task"], "monitor": state["task"]["monitor"][:2]}}
-    actions = [np.array([0.1, 0.6])] * 40
+    assert len(state["task"]["monitor"]) == 5 and state["task"]["_last_collision"] == {}
+    old = {**state, "task": {**state["task"], "monitor": state["task"]["monitor"][:2], "_last_collision": None}}
+    actions = np.random.default_rng(1).uniform([-0.5, 0.3], [0.5, 1.0], (120, 2))
     first = [env.step(a) for a in actions]
+    assert any(ts.last() for ts in first)  # spans an infraction and a training-mode restart
     other = mjdrive.tasks.load("short_route", seed=99, **kw)
     other.set_state(old)
     assert _same(first, [other.step(a) for a in actions])
