@@ -6,6 +6,7 @@ checkpoint for resuming), curve.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -60,13 +61,19 @@ def _check_resume(ck: dict, config: BCConfig, ds: DemoDataset, last: Path) -> No
 def train_bc(config: BCConfig, progress: bool = True) -> dict:
     """Train; resumes from out/last.pt when it exists for the same dataset (by content) and
     the same settings. A loss that becomes non-finite stops the run with TrainingDiverged and
-    leaves the last good checkpoints. Returns a summary."""
+    leaves the last good checkpoints. Returns a summary. The run's folder is held while it
+    trains: a second process training into it is refused."""
     check_config(config)
+    with contextlib.ExitStack() as held:
+        return _train_bc(config, progress, held)
+
+
+def _train_bc(config: BCConfig, progress: bool, held: contextlib.ExitStack) -> dict:
     device = resolve_device(config.device)
     out = atomic.check_output_dir(config.out)
     ds = DemoDataset(config.dataset)
     cam = _camera_dict(ds)
-    out.mkdir(parents=True, exist_ok=True)
+    held.enter_context(atomic.exclusive(out, "BC training"))  # held to the end of the run
     torch.manual_seed(config.seed)
     train_idx, val_idx = ds.split(config.val_fraction, config.seed)
     if not len(val_idx):

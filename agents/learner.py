@@ -29,6 +29,7 @@ log.jsonl, one JSON object per update:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -225,18 +226,22 @@ def _check_resume(ck: dict, config, fingerprint) -> None:
 
 # -- the run -------------------------------------------------------------------------------------
 def train(config: PPOConfig, progress: bool = True) -> dict:
-    """Train; resumes from out/last.pt when it exists. Returns a summary."""
+    """Train; resumes from out/last.pt when it exists. Returns a summary. The run's folder is held
+    while it trains: a second process training into it is refused."""
+    with contextlib.ExitStack() as held:
+        return _train(config.resolved(), progress, held)
+
+
+def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dict:
     from mjdrive.agents.report import plot_curve, write_training_rrd
 
-    config = config.resolved()
     device = resolve_device(config.device)
     gail = isinstance(config, GAILConfig)
     bcgail = isinstance(config, BCGAILConfig)
     camera = camera_dict(config)
     height, width = (camera["height"], camera["width"]) if camera else (None, None)
     expert = ExpertData(config.dataset, camera) if gail else None
-    out = Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = held.enter_context(atomic.exclusive(atomic.check_output_dir(config.out), "training run"))
     print(f"{config.algorithm} config: {json.dumps(_config_dict(config))}", flush=True)
 
     # networks, optimisers, normaliser, randomness

@@ -7,10 +7,14 @@ target so that the rename never crosses file systems.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 from pathlib import Path
 from mjdrive.errors import UsageError
+
+LOCK_NAME = ".mjdrive.lock"
 
 
 def temp_path(path) -> Path:
@@ -73,3 +77,30 @@ def check_output_dir(path, option: str = "--out") -> Path:
         raise UsageError(f"{option} {path} is an existing file, not a folder; choose another path")
     _check_writable_ancestor(path, path, option)
     return path
+
+
+@contextlib.contextmanager
+def exclusive(folder, what: str = "run"):
+    """Hold `folder` for one process while the block runs: a second mjdrive process that writes
+    the same folder is refused with the holder's pid, instead of both overwriting one another's
+    checkpoints. The lock is the kernel's (flock on folder/.mjdrive.lock), so it goes with the
+    process however that ends, kill -9 included: there is never a stale lock to delete."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / LOCK_NAME
+    with open(path, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "unknown"
+            raise UsageError(f"{folder} is in use by another mjdrive {what} (pid {holder}): wait for it to "
+                             "finish or stop it, then run this again; or choose another --out") from None
+        f.seek(0)
+        f.truncate()
+        f.write(str(os.getpid()))
+        f.flush()
+        try:
+            yield folder
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)

@@ -294,15 +294,20 @@ def _read_json(path):
 
 # -- the whole experiment ---------------------------------------------------------------------------
 def reproduce(config: ReproduceConfig) -> dict:
-    """Run (or continue) the experiment and write its results and report. Returns results.json's content."""
-    from mjdrive.reproduce_report import collect_results, write_report
-
+    """Run (or continue) the experiment and write its results and report. Returns results.json's content.
+    The experiment's folder is held while it runs: a second `reproduce` into it is refused."""
     config = config.resolved()
     from mjdrive.agents.device import resolve_device
 
     out = atomic.check_output_dir(config.out)
     resolve_device(config.device)  # a missing GPU is named before any work
-    out.mkdir(parents=True, exist_ok=True)
+    with atomic.exclusive(out, "reproduce"):
+        return _reproduce(config, out)
+
+
+def _reproduce(config: ReproduceConfig, out: Path) -> dict:
+    from mjdrive.reproduce_report import collect_results, write_report
+
     check_plan(config)
     timings = Timings(out)
     learners = [m for m in config.methods if m != "bc"]
