@@ -1,6 +1,7 @@
 """The learner's gradient step: channels-last convolutions against the NCHW baseline, one run.
 
-One PPO minibatch step (forward, backward, Adam) of the paper's policy network, on random camera
+One minibatch gradient step (forward, backward, Adam) of the paper's policy network, with a
+squared-error loss (the cost is the network's, whatever the loss), on random camera
 stacks of the chosen preset, in the layout the network uses (channels-last) and, as the baseline
 measured in the same run, the same network converted back to NCHW. The update of a long-route
 BC-GAIL iteration is 64 such steps of 900 samples (32 PPO + 32 BC) plus the critic's.

@@ -100,7 +100,4 @@ def exclusive(folder, what: str = "run"):
         f.truncate()
         f.write(str(os.getpid()))
         f.flush()
-        try:
-            yield folder
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+        yield folder  # closing the file below releases the lock

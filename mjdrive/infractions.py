@@ -100,6 +100,8 @@ class InfractionMonitor:
 
     @state.setter
     def state(self, value: tuple):
+        if len(value) == 2:  # a snapshot from before red lights were judged: no lane or junction yet
+            value = (*value, None, None, None)
         self.start_time, self.still_since, self.last_lane, self.front_junction, self.flagged_lane = value
 
     def _lane_invasion(self, corners, tracker: ProgressTracker) -> bool:

@@ -58,16 +58,13 @@ _EPISODE_FIELDS = ("route", "_restart_index", "step_count", "infractions", "new_
 
 def _from_older_snapshot(state: dict) -> dict:
     """A task snapshot written before vehicles and red lights (training checkpoints of longer
-    runs hold them) in today's form: the last collision was the layout's alone, and the monitor
-    held no lane or junction. On the routes of that time, which had no lights or vehicles, the
+    runs hold them) in today's form: the last collision was the layout's alone (the monitor reads
+    its own older state). On the routes of that time, which had no lights or vehicles, the
     episode then continues exactly as it would have."""
-    state = dict(state)
     last = state.get("_last_collision")
-    if not isinstance(last, dict):
-        state["_last_collision"] = {} if last is None else {COLLISION_LAYOUT: last}
-    if len(state["monitor"]) == 2:
-        state["monitor"] = (*state["monitor"], None, None, None)
-    return state
+    if isinstance(last, dict):
+        return state
+    return {**state, "_last_collision": {} if last is None else {COLLISION_LAYOUT: last}}
 
 
 class RouteTask(base.Task):

@@ -179,7 +179,7 @@ def test_a_run_resumes_from_another_folder_but_not_with_other_settings_or_data()
     ck = {"config": _config_dict(trained), "dataset_fingerprint": "abc"}
     moved = BCGAILConfig(out="/new/runs/bcgail", dataset="/new/data/demos.h5", interactions=10**6).resolved()
     _check_resume(ck, moved, "abc")  # same content under new paths, a larger budget: resumes
-    with pytest.raises(UsageError, match="other content|not the dataset"):
+    with pytest.raises(UsageError, match="not the dataset"):
         _check_resume(ck, moved, "def")
     other_lr = BCGAILConfig(out="/new/runs/bcgail", dataset="/new/data/demos.h5", lr=3e-4).resolved()
     with pytest.raises(UsageError, match="lr"):
