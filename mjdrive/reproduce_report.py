@@ -8,6 +8,7 @@ infractions per km are the pooled count over the pooled kilometres driven.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -114,13 +115,21 @@ def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> 
 def ms(stat: dict | None, digits: int = 1) -> str:
     if not stat:
         return "–"
-    return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+    return f"{stat['mean']:,.{digits}f} ± {stat['std']:,.{digits}f}"
 
 
 def _paper(value) -> str:
     if value is None:
         return "n/r"
     return f"{value:.1f}" if isinstance(value, float) else str(value)
+
+
+def _progress(label: str | None) -> str:
+    """A run's evaluation folder name (`interactions144000`, `epochs40`) as the report says it."""
+    if not label:
+        return "in progress"
+    m = re.fullmatch(r"([a-z]+?)(\d+)", label)
+    return f"{int(m.group(2)):,} {m.group(1)}" if m else label
 
 
 def _minutes(seconds) -> str:
@@ -182,7 +191,7 @@ def runs_table(results: dict) -> list[str]:
         f = r["first_full_route"]
         first = f"{f['interactions']:,} ({_minutes(f['wall_time_s'])})" if f else "–"
         best = "–" if r["best_training_eval"] is None else str(r["best_training_eval"])
-        trained = r["trained"] or "in progress"
+        trained = _progress(r["trained"])
         rows.append(f"| {NAMES[r['method']]} | {r['seed']} | {trained} | {r['interactions']:,} "
                     f"| {_minutes(r['train_wall_time_s'])} | {best} "
                     f"| {ms(r['deterministic'] and r['deterministic']['paper_score'])} "

@@ -114,7 +114,7 @@ def test_bad_reproduce_arguments_are_refused_before_any_work(tmp_path, args, mes
 
 
 def test_report_tables_are_formatted_from_the_results(tmp_path):
-    from mjdrive.reproduce_report import generalisation_table, leaderboard_table, main_table, ms, pooled
+    from mjdrive.reproduce_report import generalisation_table, leaderboard_table, main_table, ms, pooled, runs_table
 
     def ep(score, km, n_inf, maximum=80):
         return {"paper_score": score, "paper_score_max": maximum, "route_completion": score / maximum * 100,
@@ -133,6 +133,14 @@ def test_report_tables_are_formatted_from_the_results(tmp_path):
                          "wall_clock": {"gail": "~3 h"}}, "summary": {"gail": summary}, "interactions": 9600,
                "runs": [{"method": "gail"}, {"method": "gail"}]}
     row = main_table(results)[2]
-    assert row == (f"| GAIL | 80.0 | {ms(p['paper_score'])} | n/r | – | 1/2: 4800 ± 0 interactions, 2.0 min | ~3 h |")
+    assert row == (f"| GAIL | 80.0 | {ms(p['paper_score'])} | n/r | – | 1/2: 4,800 ± 0 interactions, 2.0 min | ~3 h |")
     assert re.search(r"\| GAIL \| deterministic \| 58\.3 ± 31\.2 \| 0\.69 ± 0\.24 \|", leaderboard_table(results)[2])
     assert generalisation_table(results)[2].startswith("| GAIL | 46.7 ± 24.9 | 80.0 |")
+    results["runs"] = [{"method": "gail", "seed": 0, "trained": "interactions144000", "interactions": 144000,
+                        "train_wall_time_s": 1800.0, "best_training_eval": 52, "deterministic": p, "stochastic": None,
+                        "first_full_route": {"update": 83, "interactions": 199200, "wall_time_s": 2670.0}},
+                       {"method": "bc", "seed": 1, "trained": None, "interactions": 0, "train_wall_time_s": None,
+                        "best_training_eval": None, "deterministic": None, "stochastic": None, "first_full_route": None}]
+    rows = runs_table(results)
+    assert rows[2] == f"| GAIL | 0 | 144,000 interactions | 144,000 | 30.0 min | 52 | {ms(p['paper_score'])} | – | 199,200 (44.5 min) |"
+    assert rows[3] == "| BC | 1 | in progress | 0 | – | – | – | – | – |"
