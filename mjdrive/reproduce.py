@@ -10,8 +10,8 @@ car does not drive on for minutes).
     DIR/plan.json                         the settings that must stay fixed across sittings
     DIR/data/<task>_<preset>.h5           the demonstrations
     DIR/<method>/seed<S>/                 each training run (last.pt, best.pt, log.jsonl, curve.png, train.rrd)
-    DIR/eval/<method>/seed<S>/<at>/<kind>/results.json   kind: deterministic | stochastic | generalisation;
-                                          <at>: the training progress evaluated (interactions, or BC epochs)
+    DIR/eval/<method>/seed<S>/<unit><N>/<kind>/results.json   kind: deterministic | stochastic | generalisation;
+                                          <unit><N>: the training progress evaluated (interactions, or BC epochs)
     DIR/timings.json                      seconds spent per stage, summed over sittings
     DIR/results.json, report.md, curves.png, trajectories.png, trajectories.rrd
 
@@ -34,7 +34,7 @@ from mjdrive.errors import UsageError
 
 TASKS = ("short_route", "long_route")
 METHODS = ("bc", "gail", "bcgail")
-SCHEMA = "mjdrive-reproduction/1"
+SCHEMA = "mjdrive-reproduction/2"  # 2: a run's "trained" is {"count", "unit"}, its evaluations' folder beside it
 # Fixed across sittings: changing one would mix incomparable runs in one report.
 PLAN_KEYS = ("task", "preset", "actors", "demonstrations", "bc_epochs", "eval_episodes", "generalisation_routes",
              "timesteps_per_update")
@@ -238,13 +238,18 @@ def run_finished(config: ReproduceConfig, method: str, seed: int) -> bool:
     return finished_interactions(run) >= config.interactions
 
 
-def agent_checkpoint(config: ReproduceConfig, method: str, seed: int) -> tuple[Path, str]:
-    """The final policy of a run, and a label of how far it trained (a folder name)."""
+def agent_checkpoint(config: ReproduceConfig, method: str, seed: int) -> tuple[Path, dict]:
+    """The final policy of a run, and how far it trained: {"count": N, "unit": "epochs" | "interactions"}."""
     run = run_dir(config, method, seed)
     if method == "bc":
         log = [json.loads(ln) for ln in (run / "log.jsonl").read_text().splitlines() if ln.strip()]
-        return run / "best.pt", f"epochs{len(log)}"
-    return run / "last.pt", f"interactions{finished_interactions(run)}"
+        return run / "best.pt", {"count": len(log), "unit": "epochs"}
+    return run / "last.pt", {"count": finished_interactions(run), "unit": "interactions"}
+
+
+def evaluation_dir(config: ReproduceConfig, method: str, seed: int, trained: dict) -> Path:
+    """Where the evaluations of one policy live; a policy trained further gets a new folder."""
+    return Path(config.out) / "eval" / method / f"seed{seed}" / f"{trained['unit']}{trained['count']}"
 
 
 EVALUATIONS = ("deterministic", "stochastic", "generalisation")
@@ -263,14 +268,15 @@ def evaluate_agent(config: ReproduceConfig, method: str, seed: int, timings: Tim
     from mjdrive.agents.checkpoint import CheckpointAgent
     from mjdrive.evaluate import evaluate
 
-    ckpt, at = agent_checkpoint(config, method, seed)
+    ckpt, trained = agent_checkpoint(config, method, seed)
+    where = evaluation_dir(config, method, seed, trained)
     results = {}
     agent = None
     for kind in EVALUATIONS:
         s = evaluation_settings(config, kind)
         if not s["episodes"]:
             continue
-        out = Path(config.out) / "eval" / method / f"seed{seed}" / at / kind
+        out = where / kind
         done = _read_json(out / "results.json")
         if done and done.get("complete") and done.get("episodes_per_task") == s["episodes"]:
             results[kind] = done
@@ -282,7 +288,8 @@ def evaluate_agent(config: ReproduceConfig, method: str, seed: int, timings: Tim
         with timings.timed(f"eval/{method}/seed{seed}"):
             results[kind] = evaluate(agent, s["tasks"], episodes=s["episodes"], seed=0, stochastic=s["stochastic"],
                                      protocol=s["protocol"], out=out, resume=True)
-    return {"checkpoint": str(ckpt), "at": at, **results}
+    return {"checkpoint": str(ckpt), "trained": trained,
+            "evaluations": str(where.relative_to(config.out)), **results}
 
 
 def _read_json(path):

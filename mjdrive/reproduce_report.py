@@ -8,7 +8,6 @@ infractions per km are the pooled count over the pooled kilometres driven.
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import numpy as np
@@ -69,10 +68,17 @@ def first_full_route(log: list[dict], maximum: int) -> dict | None:
     return None
 
 
+def time_spent(timings: dict, runs: list[dict]) -> float:
+    """Seconds over all sittings. A learner run's log counts its training as it goes, so a sitting
+    stopped mid-run (whose timing was never written) still counts; the larger of the two is taken."""
+    logged = {f"{r['method']}/seed{r['seed']}": r["train_wall_time_s"] or 0.0 for r in runs if r["method"] != "bc"}
+    return sum(max(seconds, logged.pop(key, 0.0)) for key, seconds in timings.items()) + sum(logged.values())
+
+
 def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> dict:
     """results.json: every run, every evaluation summary, and per-method aggregates."""
     from mjdrive.evaluate import git_commit
-    from mjdrive.reproduce import run_dir
+    from mjdrive.reproduce import SCHEMA, run_dir
 
     paper = PAPER[config.task]
     runs, methods = [], {}
@@ -80,7 +86,8 @@ def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> 
         for seed, ev in enumerate(per_seed):
             log = read_log(run_dir(config, method, seed)) if method != "bc" else []
             run = {"method": method, "seed": seed, "finished": ev is not None,
-                   "checkpoint": ev["checkpoint"] if ev else None, "trained": ev["at"] if ev else None,
+                   "checkpoint": ev["checkpoint"] if ev else None, "trained": ev["trained"] if ev else None,
+                   "evaluations": ev["evaluations"] if ev else None,
                    "train_wall_time_s": (round(log[-1]["wall_time"], 1) if log
                                          else timings.get(f"{method}/seed{seed}")),
                    "interactions": log[-1]["interactions"] if log else 0,
@@ -101,12 +108,12 @@ def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> 
             "reached": len(reached), "of": len(mine),
             "interactions": _stat(r["interactions"] for r in reached),
             "wall_time_s": _stat(r["wall_time_s"] for r in reached)}
-    return {"schema": "mjdrive-reproduction/1", "task": config.task, "preset": config.preset,
+    return {"schema": SCHEMA, "task": config.task, "preset": config.preset,
             "camera_size": list(config.camera_size), "methods": list(config.methods), "seeds": config.seeds,
             "interactions": config.interactions, "actors": config.actors, "device": config.device,
             "demonstrations": config.demonstrations, "mjdrive_version": mjdrive.__version__,
             "git_commit": git_commit(), "machine": machine, "timings_s": timings,
-            "total_time_s": round(sum(timings.values()), 1),
+            "total_time_s": round(time_spent(timings, runs), 1),
             "complete": all(r["finished"] and r["deterministic"] is not None for r in runs),
             "paper": paper, "summary": methods, "runs": runs}
 
@@ -124,12 +131,8 @@ def _paper(value) -> str:
     return f"{value:.1f}" if isinstance(value, float) else str(value)
 
 
-def _progress(label: str | None) -> str:
-    """A run's evaluation folder name (`interactions144000`, `epochs40`) as the report says it."""
-    if not label:
-        return "in progress"
-    m = re.fullmatch(r"([a-z]+?)(\d+)", label)
-    return f"{int(m.group(2)):,} {m.group(1)}" if m else label
+def _progress(trained: dict | None) -> str:
+    return f"{trained['count']:,} {trained['unit']}" if trained else "in progress"
 
 
 def _minutes(seconds) -> str:

@@ -50,6 +50,9 @@ def test_reproduce_resumes_after_a_kill_and_its_report_matches_its_results(tmp_p
     interim = json.loads((out / "results.json").read_text())
     assert not interim["complete"] and [r["finished"] for r in interim["runs"]] == [True, False]
     assert "Interim report" in (out / "report.md").read_text() and len(_log(run)) == 1
+    timings = json.loads((out / "timings.json").read_text())
+    assert "bcgail/seed0" not in timings  # the kill came before that sitting could write its time
+    assert interim["total_time_s"] == pytest.approx(sum(timings.values()) + _log(run)[0]["wall_time"], abs=0.2)
 
     r = _run(args)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -60,15 +63,15 @@ def test_reproduce_resumes_after_a_kill_and_its_report_matches_its_results(tmp_p
 
     results = json.loads((out / "results.json").read_text())  # strict JSON
     assert results["complete"]
-    assert results["schema"] == "mjdrive-reproduction/1" and results["methods"] == ["bc", "bcgail"]
+    assert results["schema"] == "mjdrive-reproduction/2" and results["methods"] == ["bc", "bcgail"]
     runs = {r["method"]: r for r in results["runs"]}
-    assert runs["bcgail"]["interactions"] == 800 and runs["bcgail"]["trained"] == "interactions800"
+    assert runs["bcgail"]["interactions"] == 800 and runs["bcgail"]["trained"] == {"count": 800, "unit": "interactions"}
     for method in ("bc", "bcgail"):
         s = results["summary"][method]
         assert s["deterministic"]["paper_score"]["n"] == 2 and s["stochastic"]["paper_score"]["n"] == 2
         assert s["generalisation"]["paper_score"]["n"] == 2
         for kind in ("deterministic", "stochastic", "generalisation"):
-            ev = json.loads((out / "eval" / method / "seed0" / runs[method]["trained"] / kind / "results.json")
+            ev = json.loads((out / runs[method]["evaluations"] / kind / "results.json")
                             .read_text())
             scores = [e["paper_score"] for e in ev["episodes"]]
             assert s[kind]["paper_score"]["mean"] == pytest.approx(sum(scores) / len(scores), abs=0.01)
@@ -136,7 +139,8 @@ def test_report_tables_are_formatted_from_the_results(tmp_path):
     assert row == (f"| GAIL | 80.0 | {ms(p['paper_score'])} | n/r | – | 1/2: 4,800 ± 0 interactions, 2.0 min | ~3 h |")
     assert re.search(r"\| GAIL \| deterministic \| 58\.3 ± 31\.2 \| 0\.69 ± 0\.24 \|", leaderboard_table(results)[2])
     assert generalisation_table(results)[2].startswith("| GAIL | 46.7 ± 24.9 | 80.0 |")
-    results["runs"] = [{"method": "gail", "seed": 0, "trained": "interactions144000", "interactions": 144000,
+    results["runs"] = [{"method": "gail", "seed": 0, "trained": {"count": 144000, "unit": "interactions"},
+                        "interactions": 144000,
                         "train_wall_time_s": 1800.0, "best_training_eval": 52, "deterministic": p, "stochastic": None,
                         "first_full_route": {"update": 83, "interactions": 199200, "wall_time_s": 2670.0}},
                        {"method": "bc", "seed": 1, "trained": None, "interactions": 0, "train_wall_time_s": None,
@@ -144,3 +148,14 @@ def test_report_tables_are_formatted_from_the_results(tmp_path):
     rows = runs_table(results)
     assert rows[2] == f"| GAIL | 0 | 144,000 interactions | 144,000 | 30.0 min | 52 | {ms(p['paper_score'])} | – | 199,200 (44.5 min) |"
     assert rows[3] == "| BC | 1 | in progress | 0 | – | – | – | – | – |"
+
+
+def test_time_spent_counts_a_learner_run_stopped_before_it_wrote_its_timing():
+    from mjdrive.reproduce_report import time_spent
+
+    runs = [{"method": "bc", "seed": 0, "train_wall_time_s": 50.0},
+            {"method": "gail", "seed": 0, "train_wall_time_s": 600.0},   # killed: only its log knows
+            {"method": "gail", "seed": 1, "train_wall_time_s": 300.0},   # finished: timing and log
+            {"method": "gail", "seed": 2, "train_wall_time_s": None}]    # not started
+    timings = {"record": 100.0, "bc/seed0": 50.0, "gail/seed1": 310.0, "eval/gail/seed1": 20.0}
+    assert time_spent(timings, runs) == pytest.approx(100 + 50 + 600 + 310 + 20)
