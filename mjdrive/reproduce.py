@@ -138,6 +138,11 @@ def run_dir(config: ReproduceConfig, method: str, seed: int) -> Path:
     return Path(config.out) / method / f"seed{seed}"
 
 
+def stage_key(method: str, seed: int) -> str:
+    """A run's name in DIR/timings.json (`gail/seed0`); its evaluations are `eval/` + this."""
+    return f"{method}/seed{seed}"
+
+
 # -- the plan, kept across sittings -----------------------------------------------------------------
 def check_plan(config: ReproduceConfig) -> dict:
     """Write DIR/plan.json on the first sitting; refuse a later one whose fixed settings differ."""
@@ -206,7 +211,7 @@ def ensure_dataset(config: ReproduceConfig, timings: Timings) -> Path:
 def train_bc_seed(config: ReproduceConfig, seed: int, timings: Timings) -> dict:
     from mjdrive.agents.bc import train_bc
 
-    with timings.timed(f"bc/seed{seed}"):
+    with timings.timed(stage_key("bc", seed)):
         return train_bc(config.bc_config(seed))
 
 
@@ -226,7 +231,7 @@ def train_learner(config: ReproduceConfig, method: str, seed: int, timings: Timi
     if finished_interactions(Path(learner.out)) >= learner.interactions:
         print(f"      {method} seed {seed}: finished ({learner.interactions} interactions)")
         return
-    with timings.timed(f"{method}/seed{seed}"):
+    with timings.timed(stage_key(method, seed)):
         train(learner)
 
 
@@ -285,7 +290,7 @@ def evaluate_agent(config: ReproduceConfig, method: str, seed: int, timings: Tim
             continue
         agent = agent or CheckpointAgent(ckpt, device="cpu")
         agent.name = f"{method} seed {seed}"
-        with timings.timed(f"eval/{method}/seed{seed}"):
+        with timings.timed("eval/" + stage_key(method, seed)):
             results[kind] = evaluate(agent, s["tasks"], episodes=s["episodes"], seed=0, stochastic=s["stochastic"],
                                      protocol=s["protocol"], out=out, resume=True)
     return {"checkpoint": str(ckpt), "trained": trained,

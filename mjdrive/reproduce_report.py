@@ -71,14 +71,16 @@ def first_full_route(log: list[dict], maximum: int) -> dict | None:
 def time_spent(timings: dict, runs: list[dict]) -> float:
     """Seconds over all sittings. A learner run's log counts its training as it goes, so a sitting
     stopped mid-run (whose timing was never written) still counts; the larger of the two is taken."""
-    logged = {f"{r['method']}/seed{r['seed']}": r["train_wall_time_s"] or 0.0 for r in runs if r["method"] != "bc"}
+    from mjdrive.reproduce import stage_key
+
+    logged = {stage_key(r["method"], r["seed"]): r["train_wall_time_s"] or 0.0 for r in runs if r["method"] != "bc"}
     return sum(max(seconds, logged.pop(key, 0.0)) for key, seconds in timings.items()) + sum(logged.values())
 
 
 def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> dict:
     """results.json: every run, every evaluation summary, and per-method aggregates."""
     from mjdrive.evaluate import git_commit
-    from mjdrive.reproduce import SCHEMA, run_dir
+    from mjdrive.reproduce import SCHEMA, run_dir, stage_key
 
     paper = PAPER[config.task]
     runs, methods = [], {}
@@ -89,7 +91,7 @@ def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> 
                    "checkpoint": ev["checkpoint"] if ev else None, "trained": ev["trained"] if ev else None,
                    "evaluations": ev["evaluations"] if ev else None,
                    "train_wall_time_s": (round(log[-1]["wall_time"], 1) if log
-                                         else timings.get(f"{method}/seed{seed}")),
+                                         else timings.get(stage_key(method, seed))),
                    "interactions": log[-1]["interactions"] if log else 0,
                    "first_full_route": first_full_route(log, paper["max"]) if log else None,
                    "best_training_eval": max((e["eval_score"] for e in log if e.get("eval_score") is not None),
