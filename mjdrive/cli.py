@@ -101,15 +101,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# how to go on after an interruption, for the commands that keep their finished work
+RESUME = {"reproduce": "run the same command again to resume", "train": "run the same command again to resume "
+          "from last.pt", "evaluate": "rerun it with --resume to continue"}
+
+
 def main(argv=None) -> int:
     from mjdrive.errors import MjdriveError
+    from mjdrive.interrupt import sigterm_raises, stop_signal
 
     args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except MjdriveError as exc:  # ours: the message names the fix; anything else is a bug and shows its traceback
-        print(f"mjdrive {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    with sigterm_raises():
+        try:
+            return int(args.func(args) or 0)
+        except BaseException as exc:
+            signum = stop_signal(exc)
+            if signum is not None:  # Ctrl-C or SIGTERM: the cleanup has run; exit as the signal would
+                hint = f"; {RESUME[args.command]}" if args.command in RESUME else ""
+                print(f"mjdrive {args.command}: stopped by {signum.name}{hint}", file=sys.stderr)
+                return 128 + signum
+            if isinstance(exc, MjdriveError):  # ours: the message names the fix
+                print(f"mjdrive {args.command}: error: {exc}", file=sys.stderr)
+                return 2
+            raise  # anything else is a bug and shows its traceback
 
 
 if __name__ == "__main__":

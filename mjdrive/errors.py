@@ -33,3 +33,8 @@ class MissingFileError(MjdriveError, FileNotFoundError):
 
 class StateError(MjdriveError, RuntimeError):
     """An operation asked at the wrong time, or a run that cannot go on (the message says why)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised the way Ctrl-C is, so that `finally` blocks (stage timings, actor shutdown,
+    temporary files) run before the process ends; the default SIGTERM action skips them."""

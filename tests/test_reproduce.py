@@ -98,6 +98,23 @@ def test_reproduce_resumes_after_a_kill_and_its_report_matches_its_results(tmp_p
     assert r.returncode == 2 and "generalisation_routes: 2 there, 3 now" in r.stderr
 
 
+def test_sigterm_keeps_the_time_spent_and_leaves_no_partial_file(tmp_path):
+    """SIGTERM (what `kill`, schedulers and CI send) runs the cleanup Ctrl-C would, mid-recording here."""
+    out = tmp_path / "exp"
+    args = ["reproduce", "short_route", "--out", str(out), *TINY[:TINY.index("--demonstrations")],
+            "--demonstrations", "10"]
+    proc = subprocess.Popen(MJDRIVE + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().startswith("[1/"), "no recording stage"
+    time.sleep(3)  # into the first episodes
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err[-3000:]
+    assert "reproduce: stopped by SIGTERM; run the same command again to resume" in err and "Traceback" not in err
+    timings = json.loads((out / "timings.json").read_text())
+    assert list(timings) == ["record"] and timings["record"] >= 3
+    assert list((out / "data").iterdir()) == []  # the half-written dataset was removed
+
+
 @pytest.mark.parametrize("args, message", [
     (["reproduce", "random_route", "--out", "{out}"], "invalid choice: 'random_route'"),
     (["reproduce", "short_route", "--out", "{out}", "--methods", "dagger"], "invalid choice: 'dagger'"),
