@@ -27,7 +27,7 @@ class _State:
 
 def _raise(signum, frame):
     _State.raised = True
-    raise Terminated()
+    raise Terminated("stopped by SIGTERM")
 
 
 def _dropped(unraisable, previous):
