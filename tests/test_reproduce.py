@@ -102,7 +102,7 @@ def test_sigterm_keeps_the_time_spent_and_leaves_no_partial_file(tmp_path):
     """SIGTERM (what `kill`, schedulers and CI send) runs the cleanup Ctrl-C would, mid-recording here."""
     out = tmp_path / "exp"
     args = ["reproduce", "short_route", "--out", str(out), *TINY[:TINY.index("--demonstrations")],
-            "--demonstrations", "10"]
+            "--demonstrations", "40"]  # far more than 3 s of recording on any machine
     proc = subprocess.Popen(MJDRIVE + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.stdout.readline().startswith("[1/"), "no recording stage"
     time.sleep(3)  # into the first episodes
@@ -112,7 +112,7 @@ def test_sigterm_keeps_the_time_spent_and_leaves_no_partial_file(tmp_path):
     assert "reproduce: stopped by SIGTERM; run the same command again to resume" in err and "Traceback" not in err
     timings = json.loads((out / "timings.json").read_text())
     assert list(timings) == ["record"] and timings["record"] >= 3
-    assert list((out / "data").iterdir()) == []  # the half-written dataset was removed
+    assert list(out.glob("data/*")) == []  # the half-written dataset was removed
 
 
 @pytest.mark.parametrize("args, message", [
