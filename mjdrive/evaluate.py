@@ -382,6 +382,8 @@ def run_plan(agent, results: dict, plan, *, total: int, out=None, logger=None, p
         bar.close()
     results["complete"] = True
     save()
+    if out is not None:  # an earlier sitting's failure, now resumed past: its log would contradict results.json
+        (out / "error.log").unlink(missing_ok=True)
     return results
 
 

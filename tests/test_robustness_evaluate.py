@@ -96,7 +96,7 @@ def test_agent_failing_in_episode_3_keeps_two_episodes_and_resume_finishes(tmp_p
     resumed = cli("evaluate", "--agent", agent, "--episodes", 4, "--out", out, "--resume", env=env)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     data = strict_json(out / "results.json")
-    assert data["complete"] is True and data["error"] is None
+    assert data["complete"] is True and data["error"] is None and not (out / "error.log").exists()
     assert [e["episode"] for e in data["episodes"]] == [0, 1, 2, 3] and data["episodes"][:2] == first
     assert data["episodes"][2]["trajectory"] == first[0]["trajectory"]  # same start, same drive
     assert data["global"]["short_route"]["n_episodes"] == 4
