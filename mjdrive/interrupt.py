@@ -55,6 +55,14 @@ def sigterm_raises():
         for s, handler in previous.items():
             signal.signal(s, handler)
         sys.unraisablehook = previous_hook
+        _State.raised = False
+
+
+def raise_if_stopping() -> None:
+    """For an `except Exception:` that carries on: a SIGTERM that arrived wrapped by ctypes must
+    not be swallowed with the error it was mistaken for."""
+    if _State.raised:
+        raise Terminated("stopped by SIGTERM")
 
 
 def stop_signal(exc: BaseException) -> signal.Signals | None:

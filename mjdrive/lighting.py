@@ -51,6 +51,7 @@ import weakref
 import numpy as np
 
 from mjdrive.errors import UnknownNameError, UsageError
+from mjdrive.interrupt import raise_if_stopping
 
 LIGHTINGS = ("default", "noon", "dusk", "overcast", "random")
 
@@ -378,12 +379,14 @@ def _signed_fog_distance(GL) -> bool:
     try:
         extensions = GL.glGetString(GL.GL_EXTENSIONS) or b""
     except Exception:  # a core profile has no GL_EXTENSIONS string; MuJoCo needs compatibility
+        raise_if_stopping()
         return False
     if b"GL_NV_fog_distance" not in extensions.split():
         return False
     try:
         GL.glFogi(_FOG_DISTANCE_MODE_NV, GL.GL_EYE_PLANE)
     except Exception:
+        raise_if_stopping()
         return False
     return True
 _FOG_FLAG: list[int] = []

@@ -9,7 +9,7 @@ import weakref
 import pytest
 
 from mjdrive.errors import Terminated
-from mjdrive.interrupt import sigterm_raises, stop_signal
+from mjdrive.interrupt import raise_if_stopping, sigterm_raises, stop_signal
 
 
 def _sigterm_self():
@@ -58,6 +58,9 @@ def test_a_sigterm_wrapped_by_ctypes_is_still_recognised():
         with pytest.raises(ctypes.ArgumentError) as exc:
             labs(Argument())
         assert stop_signal(exc.value) == signal.SIGTERM
+        with pytest.raises(Terminated):  # where an `except Exception:` would have carried on
+            raise_if_stopping()
+    raise_if_stopping()  # the next command starts afresh
 
 
 def test_ctrl_c_and_ordinary_errors_are_told_apart():
