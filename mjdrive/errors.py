@@ -38,3 +38,6 @@ class StateError(MjdriveError, RuntimeError):
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised the way Ctrl-C is, so that `finally` blocks (stage timings, actor shutdown,
     temporary files) run before the process ends; the default SIGTERM action skips them."""
+
+    def __init__(self, message: str = "stopped by SIGTERM"):
+        super().__init__(message)

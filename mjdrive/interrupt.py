@@ -27,7 +27,7 @@ class _State:
 
 def _raise(signum, frame):
     _State.raised = True
-    raise Terminated("stopped by SIGTERM")
+    raise Terminated()
 
 
 def _dropped(unraisable, previous):
@@ -62,7 +62,7 @@ def raise_if_stopping() -> None:
     """For an `except Exception:` that carries on: a SIGTERM that arrived wrapped by ctypes must
     not be swallowed with the error it was mistaken for."""
     if _State.raised:
-        raise Terminated("stopped by SIGTERM")
+        raise Terminated()
 
 
 def stop_signal(exc: BaseException) -> signal.Signals | None:
