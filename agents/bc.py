@@ -32,7 +32,8 @@ class TrainingDiverged(MjdriveError, RuntimeError):
 
 # the settings a resumed run must share with its checkpoint; epochs may grow and the
 # device may change, the dataset is compared by content (fingerprint)
-RESUME_SAME = ("batch_size", "lr", "val_fraction", "hidden", "log_std", "seed", "max_samples_per_epoch")
+RESUME_SAME = ("batch_size", "lr", "val_fraction", "hidden", "log_std", "seed", "max_samples_per_epoch",
+               "target_encoding")
 
 
 def _camera_dict(ds: DemoDataset) -> dict:
@@ -78,7 +79,8 @@ def _train_bc(config: BCConfig, progress: bool, held: contextlib.ExitStack) -> d
     train_idx, val_idx = ds.split(config.val_fraction, config.seed)
     if not len(val_idx):
         val_idx = train_idx
-    policy = PolicyNetwork(cam["height"], cam["width"], config.hidden, tuple(config.log_std)).to(device)
+    policy = PolicyNetwork(cam["height"], cam["width"], config.hidden, tuple(config.log_std),
+                           target_encoding=config.target_encoding).to(device)
     optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr)
     start_epoch, best_val, log = 0, float("inf"), []
 

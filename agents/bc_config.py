@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from mjdrive.agents.options import TARGET_ENCODINGS
 from mjdrive.errors import UsageError
 
 
@@ -26,6 +27,9 @@ class BCConfig:
     """Width of the hidden FC layer."""
     log_std: tuple[float, float] = (-2.0, -3.2)
     """Fixed log-std of the Gaussian policy: steer, throttle (the paper's values)."""
+    target_encoding: str = "log"
+    """How the target point enters the network: log (direction, distance as log(1 + d / 10 m)) or linear
+    (divided by 50 m, the first version); see agents/networks.py."""
     seed: int = 0
     """Seed of the split, the shuffling and the initial weights."""
     device: str = "cpu"
@@ -50,6 +54,8 @@ def check_config(config: "BCConfig") -> None:
         bad("lr", "a finite number > 0")
     if not (isinstance(config.val_fraction, (int, float)) and 0.0 <= config.val_fraction < 1.0):
         bad("val_fraction", "in [0, 1)")
+    if config.target_encoding not in TARGET_ENCODINGS:
+        bad("target_encoding", f"one of {', '.join(TARGET_ENCODINGS)}")
     if len(config.log_std) != 2 or not all(math.isfinite(float(x)) for x in config.log_std):
         bad("log_std", "two finite numbers (steer, throttle)")
 

@@ -65,7 +65,11 @@ def load_checkpoint(path, device="cpu") -> dict:
 def policy_from_checkpoint(data: dict, device="cpu") -> PolicyNetwork:
     cam, cfg = data["camera"], data["config"]
     height, width = (cam["height"], cam["width"]) if cam else (None, None)
-    net = PolicyNetwork(height, width, hidden=cfg["hidden"], log_std=tuple(cfg["log_std"]))
+    # checkpoints from before these options were trained with what they now name
+    net = PolicyNetwork(height, width, hidden=cfg["hidden"], log_std=tuple(cfg["log_std"]),
+                        learn_log_std=bool(cfg.get("learn_log_std", False)),
+                        value_head=cfg.get("value_head", "shared"),
+                        target_encoding=cfg.get("target_encoding", "linear"))
     net.load_state_dict(data["policy"])
     return net.to(device).eval()
 

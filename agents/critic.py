@@ -1,13 +1,20 @@
 """GAIL's critic: a Wasserstein discriminator D(s, a) with a gradient penalty, and its reward.
 
-Critic loss (minimised): -(E_expert[D] - E_policy[D]) + lambda * E[(||grad D(x_hat)|| - 1)^2],
-x_hat = eps * x_expert + (1 - eps) * x_policy with one eps per sample shared by every part of
-the input: the three images, the 9 measurements and the action. (The authors' code penalised
-the image gradient only; here the norm is over the whole input.) Policy samples come from the
-current rollout, expert samples from the demonstrations.
+Critic loss (minimised), as the authors' code (gail-carla, 1e4a437):
 
-Reward for the policy, from D on its own samples: "softplus" -log(1 - sigmoid(D)) (default, the
-authors' final choice), "linear" D, or "sigmoid" sigmoid(D); the learner normalises it by a
+    -(E_expert[b(D)] - E_policy[b(D)]) + lambda_gp * GP + lambda_ct * CT
+
+- b bounds the Wasserstein terms: tanh (the authors') or the identity ("none", the first version
+  here, whose unbounded D let the reward drift to a constant).
+- GP = E[(||grad D(x_hat)|| - 1)^2], x_hat = eps * x_expert + (1 - eps) * x_policy with one eps per
+  sample shared by every part of the input: the three images, the 9 measurements and the action.
+  (The authors' code penalised the image gradient only; here the norm is over the whole input.)
+- CT, the consistency term of CT-GAN as the authors wrote it: two dropout passes over the expert
+  batch, ||D1 - D2|| + 0.1 * ||h1 - h2|| (h: the hidden layer), averaged; it needs dropout.
+- Each step's gradient is clipped to `max_grad_norm` (the authors: 0.5).
+
+Reward for the policy, from the raw D on its own samples: "softplus" -log(1 - sigmoid(D)) (default,
+the authors' final choice), "linear" D, or "sigmoid" sigmoid(D); the learner divides it by a
 running std of the discounted return.
 """
 
@@ -17,7 +24,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from mjdrive.agents.gail import REWARD_KINDS
+from mjdrive.agents.gail import CRITIC_BOUNDS, REWARD_KINDS
 from mjdrive.agents.networks import Discriminator, to_tensors
 from mjdrive.errors import UsageError
 
@@ -26,7 +33,8 @@ REWARDS = {
     "linear": lambda d: d,
     "sigmoid": torch.sigmoid,
 }
-assert tuple(REWARDS) == REWARD_KINDS
+BOUNDS = {"tanh": torch.tanh, "none": lambda d: d}
+assert tuple(REWARDS) == REWARD_KINDS and tuple(BOUNDS) == CRITIC_BOUNDS
 
 
 def gradient_penalty(score, expert_inputs: tuple, policy_inputs: tuple, generator=None) -> torch.Tensor:
@@ -51,16 +59,41 @@ def gradient_penalty(score, expert_inputs: tuple, policy_inputs: tuple, generato
     return ((norm - 1.0) ** 2).mean()
 
 
+def consistency_term(net: Discriminator, inputs: tuple) -> torch.Tensor:
+    """CT-GAN's term as the authors' code has it: two passes with independent dropout masks,
+    mean of ||D1 - D2|| + 0.1 * ||h1 - h2||."""
+    d1, h1 = net.score_and_hidden(*inputs)
+    d2, h2 = net.score_and_hidden(*inputs)
+    return ((d1 - d2).abs() + 0.1 * (h1 - h2).norm(dim=-1)).mean()
+
+
+def ranking_accuracy(d_expert: np.ndarray, d_policy: np.ndarray) -> float:
+    """P(D(expert sample) > D(policy sample)) over all pairs (ties count half): the critic's
+    accuracy as a ranking, 0.5 for a critic that cannot tell them apart."""
+    from scipy.stats import rankdata
+
+    ranks = rankdata(np.concatenate([d_expert, d_policy]))  # ties get their mean rank
+    n_e, n_p = len(d_expert), len(d_policy)
+    return float((ranks[:n_e].sum() - n_e * (n_e + 1) / 2) / (n_e * n_p))
+
+
 class Critic:
     """The discriminator with its own Adam, updated on rollout and expert batches."""
 
     def __init__(self, height, width, hidden: int, lr: float, betas, gp_weight: float, reward: str,
-                 device="cpu"):
+                 device="cpu", eps: float = 1e-8, bound: str = "tanh", dropout: float = 0.0, ct_weight: float = 0.0,
+                 max_grad_norm: float = 0.0, target_encoding: str = "linear"):
         if reward not in REWARDS:
             raise UsageError(f"critic reward must be one of {', '.join(REWARDS)}, got {reward!r}")
-        self.net = Discriminator(height, width, hidden).to(device)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=lr, betas=tuple(betas))
+        if bound not in BOUNDS:
+            raise UsageError(f"critic bound must be one of {', '.join(BOUNDS)}, got {bound!r}")
+        if ct_weight and not dropout:
+            raise UsageError("the consistency term compares two dropout passes: give the critic dropout > 0 "
+                             "or set its weight to 0")
+        self.net = Discriminator(height, width, hidden, target_encoding, dropout).to(device)
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=lr, betas=tuple(betas), eps=eps)
         self.gp_weight, self.reward_kind, self.device = gp_weight, reward, device
+        self.bound, self.ct_weight, self.max_grad_norm = BOUNDS[bound], ct_weight, max_grad_norm
 
     def _inputs(self, obs: dict, actions) -> tuple:
         o = to_tensors(obs, self.device)
@@ -68,31 +101,48 @@ class Critic:
         return images, meas, torch.as_tensor(np.asarray(actions), dtype=torch.float32, device=self.device)
 
     def update(self, policy_obs: dict, policy_actions, expert_obs: dict, expert_actions, generator=None) -> dict:
-        """One Adam step on the Wasserstein loss with gradient penalty."""
+        """One Adam step on the bounded Wasserstein loss with its penalties."""
         self.net.train()
         e_in = self._inputs(expert_obs, expert_actions)
         p_in = self._inputs(policy_obs, policy_actions)
         d_expert, d_policy = self.net.score(*e_in), self.net.score(*p_in)
-        wasserstein = d_expert.mean() - d_policy.mean()
+        wasserstein = self.bound(d_expert).mean() - self.bound(d_policy).mean()
         gp = gradient_penalty(self.net.score, e_in, p_in, generator)
-        loss = -wasserstein + self.gp_weight * gp
+        ct = consistency_term(self.net, e_in) if self.ct_weight else torch.zeros(())
+        loss = -wasserstein + self.gp_weight * gp + self.ct_weight * ct
         self.optimizer.zero_grad()
         loss.backward()
+        if self.max_grad_norm:
+            torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.max_grad_norm)
         self.optimizer.step()
         return {"critic_loss": loss.item(), "wasserstein": wasserstein.item(), "gradient_penalty": gp.item(),
-                "d_expert": d_expert.mean().item(), "d_policy": d_policy.mean().item()}
+                "consistency_term": ct.item(), "d_expert": d_expert.mean().item(), "d_policy": d_policy.mean().item()}
 
     @torch.no_grad()
-    def rewards(self, obs: dict, actions, batch_size: int = 512) -> np.ndarray:
-        """The policy's reward for each (s, a), in batches."""
+    def scores(self, obs: dict, actions, batch_size: int = 512) -> np.ndarray:
+        """Raw D for each (s, a), in batches, without dropout."""
         self.net.eval()
         n = len(actions)
         out = np.empty(n, dtype=np.float32)
         for i in range(0, n, batch_size):
             d = self.net(to_tensors({k: v[i:i + batch_size] for k, v in obs.items()}, self.device),
-                         torch.as_tensor(actions[i:i + batch_size], device=self.device))
-            out[i:i + batch_size] = REWARDS[self.reward_kind](d).cpu().numpy()
+                         torch.as_tensor(np.asarray(actions[i:i + batch_size]), dtype=torch.float32,
+                                         device=self.device))
+            out[i:i + batch_size] = d.cpu().numpy()
         return out
+
+    def rewards(self, obs: dict, actions, batch_size: int = 512) -> np.ndarray:
+        """The policy's reward for each (s, a), from the raw D."""
+        return REWARDS[self.reward_kind](torch.from_numpy(self.scores(obs, actions, batch_size))).numpy()
+
+    def estimate(self, policy_obs: dict, policy_actions, expert_obs: dict, expert_actions) -> dict:
+        """How well the critic, as it is, tells these expert samples from these policy samples:
+        the bounded Wasserstein estimate E_expert[b(D)] - E_policy[b(D)] and the ranking accuracy
+        P(D_expert > D_policy). On a rollout it has not trained on yet, this is a held-out measure."""
+        d_e = self.scores(expert_obs, expert_actions)
+        d_p = self.scores(policy_obs, policy_actions)
+        b = lambda d: self.bound(torch.from_numpy(d)).mean().item()  # noqa: E731
+        return {"w_estimate": b(d_e) - b(d_p), "critic_accuracy": ranking_accuracy(d_e, d_p)}
 
     def state_dict(self) -> dict:
         return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict()}

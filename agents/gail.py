@@ -8,11 +8,27 @@ config without importing torch.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from mjdrive.agents.ppo import PPOConfig
 from mjdrive.errors import UsageError
 
 REWARD_KINDS = ("softplus", "linear", "sigmoid")
+CRITIC_BOUNDS = ("tanh", "none")
+CRITIC_ACTIONS = ("executed", "labels")
+# The authors' critic schedule per route (gail-carla b42f4bb short, 1e4a437 long): epochs over the
+# rollout after a warm-up that starts at `critic_warmup_epochs`; random routes are long.
+# The settings of the first version here, before the authors' recipe: every change of the issue "GAIL
+# that learns" switched off. `GAILConfig(**FIRST_VERSION)` (BCGAILConfig: also FIRST_VERSION_ALPHA)
+# trains exactly as that version did; the ablation adds the changes back one at a time.
+FIRST_VERSION = dict(
+    critic_updates=4, critic_batch=0, critic_hidden=512, critic_bound="none", critic_dropout=0.0,
+    critic_ct_weight=0.0, critic_max_grad_norm=0.0, critic_actions="labels", adam_eps=1e-5,
+    adam_betas=(0.9, 0.999), value_clip=0.0, advantage_norm="minibatch", target_encoding="linear",
+    restart_back_off=0.0, restart_after_completion="random")
+FIRST_VERSION_ALPHA = dict(alpha=1.0, alpha_half_life=10.0)
+CRITIC_PER_TASK = {"short_route": dict(critic_epochs=4, critic_warmup_epochs=20)}
+CRITIC_LONG = dict(critic_epochs=2, critic_warmup_epochs=10)
 
 
 @dataclasses.dataclass
@@ -27,17 +43,48 @@ class GAILConfig(PPOConfig):
     """Adam learning rate of the critic (the authors' code)."""
     critic_betas: tuple[float, float] = (0.9, 0.99)
     """Adam betas of the critic (the authors' code)."""
-    critic_updates: int = 4
-    """Critic steps per PPO iteration, each on a fresh policy and expert batch."""
-    critic_batch: int = 0
-    """Policy samples (and as many expert samples) per critic step; 0: the PPO minibatch size."""
+    log_std: tuple[float, float] = (-2.0, -3.2)
+    """Fixed log-std of the Gaussian policy: steer, throttle (the paper)."""
+    learn_log_std: bool = False
+    """Learn the log-std by gradient (off: the paper's fixed one)."""
+    value_head: str = "shared"
+    """shared: the paper's network (one hidden layer, linear value head); separate: the value has its own."""
+    critic_epochs: int = 0
+    """Passes of the critic over each rollout, in minibatches of critic_batch each paired with an expert
+    minibatch; 0: the authors' 4 (short route) / 2 (long)."""
+    critic_warmup_epochs: int = 0
+    """Critic epochs at the first update, falling linearly to critic_epochs over critic_warmup_updates; 0: the
+    authors' 20 (short) / 10 (long)."""
+    critic_warmup_updates: int = 5
+    """The authors' gail_thre: updates 1 .. gail_thre - 1 train the critic for more epochs (5: 20, 16, 13, 10
+    on the short route, then 4; 0 or 1: no warm-up)."""
+    critic_updates: int = 0
+    """If > 0, instead of epochs: this many critic steps per update on random batches (the first version
+    here: 4, ~15-75x fewer steps than the authors')."""
+    critic_batch: int = 128
+    """Policy samples (and as many expert samples) per critic step (the authors: 128); 0: the PPO minibatch size."""
+    critic_bound: str = "tanh"
+    """Bound on D in the Wasserstein terms: tanh (the authors') or none (the first version here, whose
+    unbounded D made the reward a near-constant survival bonus)."""
+    critic_dropout: float = 0.5
+    """Dropout of the critic after every conv and its hidden layer (the authors: 0.5)."""
+    critic_ct_weight: float = 2.0
+    """Weight of the consistency term (two dropout passes over expert samples; the authors: 2; needs dropout)."""
+    critic_max_grad_norm: float = 0.5
+    """Gradient-norm clip of each critic step (the authors: 0.5; 0: none)."""
+    critic_eps: float = 1e-8
+    """Adam epsilon of the critic (the authors' code)."""
+    critic_actions: str = "executed"
+    """Expert actions the critic compares with the policy's samples: executed (what drove the car, recording
+    noise included, as noisy as the policy's sampled actions) or labels (the clean expert action, the first
+    version here). The BC term always uses the labels."""
     gp_weight: float = 10.0
     """Weight lambda of the gradient penalty (WGAN-GP: 10)."""
     reward: str = "softplus"
     """Policy reward from D: softplus = -log(1 - sigmoid(D)) (the authors' final choice), linear = D,
     sigmoid = sigmoid(D)."""
-    critic_hidden: int = 512
-    """Width of the critic's hidden FC layer."""
+    critic_hidden: int = 100
+    """Width of the critic's hidden FC layer (the authors: 100; the first version here: 512)."""
 
     def validate(self):
         super().validate()
@@ -45,11 +92,38 @@ class GAILConfig(PPOConfig):
             raise UsageError(f"{self.algorithm} needs --dataset: demonstrations recorded with `mjdrive record`")
         if self.reward not in REWARD_KINDS:
             raise UsageError(f"reward must be one of {', '.join(REWARD_KINDS)}, got {self.reward!r}")
-        if self.critic_updates < 0 or self.critic_batch < 0 or not self.critic_lr > 0 or self.gp_weight < 0:
-            raise UsageError("critic_updates, critic_batch and gp_weight must be >= 0 and critic_lr > 0")
+        for name, allowed in (("critic_bound", CRITIC_BOUNDS), ("critic_actions", CRITIC_ACTIONS)):
+            if getattr(self, name) not in allowed:
+                raise UsageError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        for name in ("critic_updates", "critic_batch", "critic_epochs", "critic_warmup_epochs",
+                     "critic_warmup_updates"):
+            if getattr(self, name) < 0:
+                raise UsageError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("gp_weight", "critic_ct_weight", "critic_max_grad_norm", "critic_eps"):
+            if not math.isfinite(getattr(self, name)) or getattr(self, name) < 0:
+                raise UsageError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
+        if not (math.isfinite(self.critic_lr) and self.critic_lr > 0):
+            raise UsageError(f"critic_lr must be a finite number > 0, got {self.critic_lr}")
+        if not 0 <= self.critic_dropout < 1:
+            raise UsageError(f"critic_dropout must be in [0, 1), got {self.critic_dropout}")
+        if self.critic_ct_weight and not self.critic_dropout:
+            raise UsageError("the consistency term compares two dropout passes: set --critic-dropout > 0 or "
+                             "--critic-ct-weight 0")
 
     def resolved(self):
         out = super().resolved()
+        per_task = CRITIC_PER_TASK.get(out.task, CRITIC_LONG)
         out.critic_batch = out.critic_batch or out.minibatch_size
+        out.critic_epochs = out.critic_epochs or per_task["critic_epochs"]
+        out.critic_warmup_epochs = out.critic_warmup_epochs or per_task["critic_warmup_epochs"]
         out.critic_betas = tuple(out.critic_betas)
         return out
+
+
+def critic_epochs_at(config: GAILConfig, update: int) -> int:
+    """Critic epochs before PPO in update `update` (0-based): the authors' warm-up, linear from
+    critic_warmup_epochs at the first update down to critic_epochs after critic_warmup_updates."""
+    w = config.critic_warmup_updates
+    if update + 1 >= w:  # the authors': `if i_update < gail_thre` with i_update counted from 1
+        return config.critic_epochs
+    return int(config.critic_epochs + (config.critic_warmup_epochs - config.critic_epochs) * (w - update) / w)

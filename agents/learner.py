@@ -1,13 +1,15 @@
 """The training loop of PPO, GAIL and BC-GAIL, read top to bottom.
 
-    actors (N task processes, training mode) -> rollout (T x N) -> [GAIL: critic updates on
-    rollout + expert batches -> rewards from D] -> return normalisation -> GAE -> PPO epochs
-    [BC-GAIL: + alpha * BC loss on an expert minibatch] -> new weights -> actors.
+    actors (N task processes, training mode) -> rollout (T x N) -> [GAIL: the critic's estimate
+    on the new rollout -> critic epochs over rollout + expert minibatches -> rewards from D] ->
+    return normalisation -> GAE -> PPO epochs [BC-GAIL: + alpha * BC loss on an expert
+    minibatch] -> new weights -> actors.
     Every `eval_every` updates: one deterministic episode (and one stochastic, with
     `eval_stochastic`) from the route start on a separate evaluator process -> log.jsonl, curve.png, train.rrd, best.pt.
 
 The learner owns all randomness under one seed: torch (weights, action sampling, the gradient
-penalty's mixes) and numpy (minibatches, expert batches); actor k's task is seeded with
+penalty's mixes, the critic's dropout masks from torch's global generator, which checkpoints carry
+too) and numpy (minibatches, expert batches); actor k's task is seeded with
 seed * 1000 + k. After every update it writes last.pt atomically: weights, optimisers, critic,
 normaliser, rng states, counters, the log and every actor's episode snapshot, so a run killed at
 any point and started again with the same command continues exactly where last.pt was written.
@@ -19,8 +21,14 @@ log.jsonl, one JSON object per update:
     eval_driving_score / eval_status (deterministic evaluation from the route start, when run,
     else null), eval_stochastic_score (one episode of the stochastic policy from the route start,
     with eval_stochastic), policy_loss, value_loss, bc_loss, alpha (BC-GAIL), critic_loss, wasserstein,
-    gradient_penalty, d_expert / d_policy (mean critic output on expert and policy samples),
-    reward_mean (the reward PPO saw, after normalisation), interactions_per_s (this update, the
+    gradient_penalty, consistency_term, d_expert / d_policy (mean critic output on expert and policy
+    samples, over the critic's steps), critic_steps (critic minibatch steps this update),
+    w_estimate and critic_accuracy (the critic before this update's steps, on this rollout, which it
+    has not trained on, against as many expert samples: the bounded Wasserstein estimate
+    E_expert[b(D)] - E_policy[b(D)] and P(D_expert > D_policy)), reward_raw_mean / reward_raw_std
+    (the critic's reward on the rollout before normalisation; for PPO the task's), reward_mean (the
+    reward PPO saw, after normalisation), start_hist (training episodes that ended in this rollout by
+    where they started: counts in 10 equal bins of the route, its start in the first), interactions_per_s (this update, the
     whole loop) and its split: env_s, inference_s, update_s, eval_s, other_s (seconds);
     actor_restarts: the actors restarted during this update (Ray backend), each {actor, update,
     command, episode_step, cause, pid, new_pid}; a restarted actor's whole rollout segment was
@@ -46,9 +54,9 @@ from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
 from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint, settings_difference, write_log
 from mjdrive.agents.device import resolve_device
 from mjdrive.agents.critic import Critic
-from mjdrive.agents.gail import GAILConfig
+from mjdrive.agents.gail import GAILConfig, critic_epochs_at
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
-from mjdrive.agents.ppo import PPOConfig, ppo_loss
+from mjdrive.agents.ppo import PPOConfig, normalise_advantages, ppo_loss
 from mjdrive.agents.rollout import ReturnNormaliser, collect, gae, stack_obs
 from mjdrive.errors import MjdriveError, UsageError
 
@@ -75,9 +83,11 @@ def camera_dict(config: PPOConfig) -> dict | None:
 
 class ExpertData:
     """Expert (observation, action) samples for the critic and the BC loss: the whole file in
-    memory when it fits in `memory_limit` bytes, else read from disk batch by batch."""
+    memory when it fits in `memory_limit` bytes, else read from disk batch by batch. Actions are
+    "labels" (the expert's clean action, for BC) or "executed" (what drove the car during recording,
+    noise included: what the critic compares with the policy's sampled actions)."""
 
-    def __init__(self, path: str, camera: dict | None, memory_limit: float = 4e9):
+    def __init__(self, path: str, camera: dict | None, memory_limit: float = 4e9, need_executed: bool = False):
         from mjdrive.dataset import DemoDataset
 
         self.ds = DemoDataset(path)
@@ -93,18 +103,25 @@ class ExpertData:
         self.fingerprint = getattr(self.ds, "fingerprint", None) or str(Path(path).resolve())
         # decoded bytes, not the stored shape: a JPEG-coded file stores one entry per 8 samples
         per_sample = self.ds.sample_nbytes(self.keys)
+        if need_executed and "executed_actions" not in self.ds.f:
+            raise UsageError(f"{path} stores no executed actions (recorded by an older mjdrive): record it again, "
+                             "or compare the critic with the labels (--critic-actions labels)")
         self.memory = None
         if per_sample * self.n <= memory_limit:
-            obs, actions = self.ds.get(np.arange(self.n))
-            self.memory = ({k: obs[k] for k in self.keys}, actions)
+            obs, labels = self.ds.get(np.arange(self.n))
+            executed = self.ds.get(np.arange(self.n), "executed_actions")[1] if need_executed else None
+            self.memory = ({k: obs[k] for k in self.keys}, {"labels": labels, "executed": executed})
 
-    def sample(self, n: int, rng: np.random.Generator) -> tuple[dict, np.ndarray]:
-        idx = np.sort(rng.integers(0, self.n, size=n))
+    def take(self, idx: np.ndarray, actions: str = "labels") -> tuple[dict, np.ndarray]:
+        """Samples at sorted indices, with the labels or the executed actions."""
         if self.memory is not None:
-            obs, actions = self.memory
-            return {k: v[idx] for k, v in obs.items()}, actions[idx]
-        obs, actions = self.ds.get(idx)
-        return {k: obs[k] for k in self.keys}, actions
+            obs, acts = self.memory
+            return {k: v[idx] for k, v in obs.items()}, acts[actions][idx]
+        obs, acts = self.ds.get(idx, "actions" if actions == "labels" else "executed_actions")
+        return {k: obs[k] for k in self.keys}, acts
+
+    def sample(self, n: int, rng: np.random.Generator, actions: str = "labels") -> tuple[dict, np.ndarray]:
+        return self.take(np.sort(rng.integers(0, self.n, size=n)), actions)
 
 
 def _as_json(value):
@@ -115,7 +132,8 @@ def _as_json(value):
 def actor_specs(config: PPOConfig) -> tuple[list[ActorSpec], ActorSpec]:
     size = config.camera_size
     cams = dict(cameras=size is not None, camera_size=size)
-    train = [ActorSpec(config.task, config.seed * 1000 + k, dict(cams, mode="training", protocol="paper"))
+    restarts = dict(restart_back_off=config.restart_back_off, restart_after_completion=config.restart_after_completion)
+    train = [ActorSpec(config.task, config.seed * 1000 + k, dict(cams, mode="training", protocol="paper", **restarts))
              for k in range(config.actors)]
     kw = dict(cams, mode="evaluation", protocol=config.eval_protocol)
     if config.task == "random_route":
@@ -135,13 +153,49 @@ def make_actors(config: PPOConfig, specs: list[ActorSpec]) -> ActorGroup:
     return Actors(specs, timeout=config.actor_timeout)
 
 
+def make_policy(config: PPOConfig, height, width) -> PolicyNetwork:
+    return PolicyNetwork(height, width, config.hidden, config.log_std, learn_log_std=config.learn_log_std,
+                         value_head=config.value_head, target_encoding=config.target_encoding)
+
+
+def make_critic(config: GAILConfig, height, width, device="cpu") -> Critic:
+    return Critic(height, width, config.critic_hidden, config.critic_lr, config.critic_betas, config.gp_weight,
+                  config.reward, device, eps=config.critic_eps, bound=config.critic_bound,
+                  dropout=config.critic_dropout, ct_weight=config.critic_ct_weight,
+                  max_grad_norm=config.critic_max_grad_norm, target_encoding=config.target_encoding)
+
+
+def init_policy(policy: PolicyNetwork, state: dict) -> list[str]:
+    """Start `policy` from another policy's weights (e.g. BC's). Parts the two share are copied; a
+    shared head's mean rows go to a policy with a separate value head, whose value layers then start
+    fresh; a learned log-std starts from this run's --log-std. Returns what was not copied."""
+    own = policy.state_dict()
+    take = {}
+    for k, v in state.items():
+        if k not in own or (k == "log_std" and isinstance(policy.log_std, torch.nn.Parameter)):
+            continue
+        if own[k].shape == v.shape:
+            take[k] = v
+        elif k.startswith("fc.2.") and policy.separate_value and v.shape[0] == 3:
+            take[k] = v[:2]  # steer and throttle; the shared head's value row is dropped
+        else:
+            raise UsageError(f"the checkpoint's {k} has shape {tuple(v.shape)}, this policy's {tuple(own[k].shape)}: "
+                             "pick the matching --hidden")
+    policy.load_state_dict(take, strict=False)
+    return sorted(k for k in own if k not in take)
+
+
 # -- one PPO update ------------------------------------------------------------------------------
 def ppo_update(policy, optimizer, rollout, advantages, returns, config, rng, expert=None, alpha=0.0) -> dict:
     """`epochs` passes over the rollout in minibatches; with `expert`, each minibatch's policy
     loss is alpha * BC + (1 - alpha) * clipped surrogate (BC-GAIL)."""
     n = rollout.n_steps
     flat = lambda a: a.reshape(n)  # noqa: E731
-    old_lp, adv, ret = (torch.from_numpy(flat(x)) for x in (rollout.log_probs, advantages, returns))
+    per_rollout = config.advantage_norm == "rollout"
+    if per_rollout:
+        advantages = normalise_advantages(advantages)
+    old_lp, adv, ret, old_v = (torch.from_numpy(np.ascontiguousarray(flat(x), dtype=np.float32))
+                               for x in (rollout.log_probs, advantages, returns, rollout.values))
     actions = torch.from_numpy(rollout.actions.reshape(n, -1))
     device = config.device
     stats = {"policy_loss": [], "value_loss": [], "bc_loss": []}
@@ -153,7 +207,8 @@ def ppo_update(policy, optimizer, rollout, advantages, returns, config, rng, exp
             obs = to_tensors(rollout.flat_obs(idx), device)
             log_prob, value = policy.log_prob_and_value(obs, actions[idx].to(device))
             surrogate, value_loss = ppo_loss(log_prob, old_lp[idx].to(device), adv[idx].to(device), value,
-                                             ret[idx].to(device), config.clip, config.value_coef)
+                                             ret[idx].to(device), config.clip, config.value_coef,
+                                             old_v[idx].to(device), config.value_clip, normalise=not per_rollout)
             policy_loss = surrogate
             if expert is not None:
                 e_obs, e_act = expert.sample(config.bc_batch, rng)
@@ -173,18 +228,55 @@ def ppo_update(policy, optimizer, rollout, advantages, returns, config, rng, exp
     return {k: (float(np.mean(v)) if v else None) for k, v in stats.items()}
 
 
-def critic_update(critic, rollout, expert, config, rng, generator) -> dict:
+def critic_batches(config: GAILConfig, update: int, n_policy: int, n_expert: int, rng) -> list:
+    """(policy indices, expert indices) of every critic step in update `update` (0-based).
+
+    The authors' schedule: `critic_epochs_at(update)` epochs, each a shuffled pass over the rollout
+    in minibatches of `critic_batch` zipped with a shuffled pass over the expert samples, so an
+    epoch has min(n_policy, n_expert) // critic_batch steps (incomplete minibatches dropped). With
+    `critic_updates` > 0 instead: that many steps on random batches (the first version here)."""
+    b = config.critic_batch
+    if config.critic_updates:
+        size = min(b, n_policy)
+        return [(np.sort(rng.choice(n_policy, size=size, replace=False)), np.sort(rng.integers(0, n_expert, size)))
+                for _ in range(config.critic_updates)]
+    steps = []
+    for _ in range(critic_epochs_at(config, update)):
+        p, e = rng.permutation(n_policy), rng.permutation(n_expert)
+        steps += [(np.sort(p[i:i + b]), np.sort(e[i:i + b])) for i in range(0, min(n_policy, n_expert) - b + 1, b)]
+    return steps
+
+
+def critic_update(critic, rollout, expert, config, rng, generator, update: int) -> dict:
+    """The critic's steps of this update; returns their mean losses and outputs."""
     stats = []
-    for _ in range(config.critic_updates):
-        idx = np.sort(rng.choice(rollout.n_steps, size=min(config.critic_batch, rollout.n_steps), replace=False))
-        e_obs, e_act = expert.sample(len(idx), rng)
-        s = critic.update(rollout.flat_obs(idx), rollout.actions.reshape(rollout.n_steps, -1)[idx], e_obs, e_act,
-                          generator)
+    actions = rollout.actions.reshape(rollout.n_steps, -1)
+    for p_idx, e_idx in critic_batches(config, update, rollout.n_steps, expert.n, rng):
+        e_obs, e_act = expert.take(e_idx, config.critic_actions)
+        s = critic.update(rollout.flat_obs(p_idx), actions[p_idx], e_obs, e_act, generator)
         if not math.isfinite(s["critic_loss"]):
             raise TrainingDiverged(f"the critic loss became {s['critic_loss']}; lower --critic-lr, or resume "
                                    "from last.pt")
         stats.append(s)
-    return {k: float(np.mean([s[k] for s in stats])) for k in stats[0]} if stats else {}
+    out = {k: float(np.mean([s[k] for s in stats])) for k in stats[0]} if stats else {}
+    return {**out, "critic_steps": len(stats)}
+
+
+def critic_estimate(critic, rollout, expert, config, update: int) -> dict:
+    """The critic as it is, on the new rollout (unseen) against as many expert samples. Its expert
+    samples come from a stream of their own, so that measuring changes nothing in training."""
+    rng = np.random.default_rng([config.seed, update, 7919])
+    e_obs, e_act = expert.sample(min(rollout.n_steps, expert.n), rng, config.critic_actions)
+    return critic.estimate(rollout.flat_obs(slice(None)), rollout.actions.reshape(rollout.n_steps, -1), e_obs, e_act)
+
+
+def start_histogram(episodes: list[dict], bins: int = 10) -> list[int]:
+    """Training episodes by where on the route they started: counts in `bins` equal parts."""
+    counts = [0] * bins
+    for e in episodes:
+        n_dense = e["paper_score_max"] + e["start_index"]
+        counts[min(bins - 1, int(bins * e["start_index"] / max(1, n_dense)))] += 1
+    return counts
 
 
 def critic_rewards(critic, rollout) -> np.ndarray:
@@ -240,16 +332,16 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
     bcgail = isinstance(config, BCGAILConfig)
     camera = camera_dict(config)
     height, width = (camera["height"], camera["width"]) if camera else (None, None)
-    expert = ExpertData(config.dataset, camera) if gail else None
+    expert = ExpertData(config.dataset, camera, need_executed=gail and config.critic_actions == "executed") \
+        if gail else None
     out = held.enter_context(atomic.exclusive(atomic.check_output_dir(config.out), "training run"))
     print(f"{config.algorithm} config: {json.dumps(_config_dict(config))}", flush=True)
 
     # networks, optimisers, normaliser, randomness
     torch.manual_seed(config.seed)
-    policy = PolicyNetwork(height, width, config.hidden, config.log_std).to(device)
-    optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr, eps=config.adam_eps)
-    critic = (Critic(height, width, config.critic_hidden, config.critic_lr, config.critic_betas, config.gp_weight,
-                     config.reward, device) if gail else None)
+    policy = make_policy(config, height, width).to(device)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr, eps=config.adam_eps, betas=config.adam_betas)
+    critic = make_critic(config, height, width, device) if gail else None
     normaliser = ReturnNormaliser(config.actors, config.gamma)
     rng = np.random.default_rng(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
@@ -266,6 +358,8 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
         normaliser.load_state_dict(ck["normaliser"])
         rng.bit_generator.state = ck["numpy_rng"]
         generator.set_state(ck["torch_rng"])
+        if ck.get("torch_global_rng") is not None:
+            torch.set_rng_state(ck["torch_global_rng"])
         updates, interactions, wall, best = ck["updates"], ck["interactions"], ck["wall_time"], ck["best_eval"]
         log, evals, actor_states = ck["log"], ck["evals"], ck["actors"]
         print(f"resuming from {last} at update {updates} ({interactions} interactions)", flush=True)
@@ -274,8 +368,13 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
         if _as_json(init.get("camera")) != _as_json(camera):
             raise UsageError(f"{config.init} reads cameras {init.get('camera')}, this run {camera}: pick the "
                              "matching --preset")
-        policy.load_state_dict(init["policy"])
-        print(f"initialised the policy from {config.init}", flush=True)
+        encoding = init["config"].get("target_encoding", "linear")
+        if encoding != config.target_encoding:
+            raise UsageError(f"{config.init} reads the target with the {encoding} encoding, this run with "
+                             f"{config.target_encoding}: add --target-encoding {encoding}")
+        fresh = init_policy(policy, init["policy"])
+        print(f"initialised the policy from {config.init}" + (f" (new: {', '.join(fresh)})" if fresh else ""),
+              flush=True)
     write_log(out / "log.jsonl", log)  # the log agrees with the checkpoint, whatever happened after it
 
     def payload(best_only=False) -> dict:
@@ -288,7 +387,7 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
             return data
         return {**data, "optimizer": optimizer.state_dict(), "critic": critic.state_dict() if critic else None,
                 "normaliser": normaliser.state_dict(), "numpy_rng": rng.bit_generator.state,
-                "torch_rng": generator.get_state(), "wall_time": wall, "log": log, "evals": evals,
+                "torch_rng": generator.get_state(), "torch_global_rng": torch.get_rng_state(), "wall_time": wall, "log": log, "evals": evals,
                 "actors": actor_states, "dataset_fingerprint": expert.fingerprint if expert else None}
 
     train_specs, eval_spec = actor_specs(config)
@@ -312,10 +411,12 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                 t1 = time.perf_counter()
                 entry = {}
                 if gail:  # the critic learns first; its rewards then drive PPO
-                    entry.update(critic_update(critic, rollout, expert, config, rng, generator))
+                    entry.update(critic_estimate(critic, rollout, expert, config, updates))
+                    entry.update(critic_update(critic, rollout, expert, config, rng, generator, updates))
                     rewards = critic_rewards(critic, rollout)
                 else:
                     rewards = rollout.env_rewards
+                entry.update(reward_raw_mean=float(rewards.mean()), reward_raw_std=float(rewards.std()))
                 if config.normalize_reward:
                     rewards = normaliser(rewards, rollout.dones)
                 advantages, returns = gae(rewards, rollout.values, rollout.dones, rollout.trunc_values,
@@ -344,6 +445,7 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                          "eval_status": evaluation["status"] if evaluation else None,
                          "eval_stochastic_score": stochastic["paper_score"] if stochastic else None,
                          "alpha": alpha, "reward_mean": float(rewards.mean()), **entry,
+                         "start_hist": start_histogram(rollout.episodes),
                          "env_s": rollout.env_time, "inference_s": rollout.inference_time, "update_s": t2 - t1,
                          "eval_s": t3 - t2}
                 if evaluation and evaluation["paper_score"] > best:

@@ -3,8 +3,15 @@
 Conv block: 4 layers, kernel 4, stride 2, channels 32-64-128-256, LeakyReLU, over the 9-channel
 stack (left, centre, right RGB). Flatten, concatenate the 9 measurements (speed, target x/y,
 command one-hot), FC hidden (LeakyReLU), FC out. The policy's heads are tanh steer, sigmoid
-throttle and a linear value; it is a Gaussian with fixed log-std. The discriminator has the same
-shape, its own parameters, the action as two more inputs, and one linear output.
+throttle and a linear value (on the shared hidden layer, the paper's, or on a hidden layer of its
+own); it is a Gaussian with a fixed log-std (the paper's) or a learned one. The discriminator has
+the same shape, its own parameters, the action as two more inputs, optional dropout (the authors'
+code: 0.5 after every conv and the hidden layer) and one linear output.
+
+The target point enters as `TARGET_ENCODINGS`: "linear" divides it by 50 m (the first version:
+on the long route, whose sparse points lie up to 263.5 m apart, that reaches 5.3); "log" keeps its
+direction and compresses its distance d to log(1 + d / 10 m) (at most 3.7 on the long route,
+0.1 per metre near the car). A checkpoint's config names the encoding it was trained with.
 
 Inputs are normalised inside the modules, so callers pass raw observations: cameras uint8
 (B, 3, H, W, 3), speed (B, 1) m/s, target (B, 2) metres, command (B, 6). Networks built with
@@ -17,11 +24,26 @@ import math
 
 import torch
 from torch import nn
+from mjdrive.agents.options import TARGET_ENCODINGS, VALUE_HEADS
 from mjdrive.errors import UsageError
 
 SPEED_SCALE = 10.0  # m/s
-TARGET_SCALE = 50.0  # metres: the sparse points are up to ~50 m apart
+TARGET_SCALE = 50.0  # metres, "linear": the short route's sparse points are up to ~50 m apart
+TARGET_LOG_SCALE = 10.0  # metres, "log": distance d enters as log(1 + d / 10)
 N_MEASUREMENTS = 9
+
+
+def encode_target(target: torch.Tensor, encoding: str) -> torch.Tensor:
+    """The target point (B, 2) in metres, car frame, as the network sees it."""
+    if encoding == "linear":
+        return target / TARGET_SCALE
+    if encoding != "log":
+        raise UsageError(f"target encoding must be one of {', '.join(TARGET_ENCODINGS)}, got {encoding!r}")
+    d = target.norm(dim=-1, keepdim=True)
+    # log1p(d / s) / d is smooth at 0 (-> 1 / s): the direction scaled by the compressed distance
+    scale = torch.where(d > 1e-6, torch.log1p(d / TARGET_LOG_SCALE) / d.clamp_min(1e-6),
+                        torch.full_like(d, 1.0 / TARGET_LOG_SCALE))
+    return target * scale
 
 
 def conv_output_size(height: int, width: int, layers: int = 4) -> tuple[int, int]:
@@ -38,9 +60,12 @@ class Encoder(nn.Module):
     channels; the 9 scaled measurements) and `features(images, measurements)` maps them on; the
     GAIL gradient penalty differentiates with respect to those inputs."""
 
-    def __init__(self, height: int | None, width: int | None):
+    def __init__(self, height: int | None, width: int | None, target_encoding: str = "linear",
+                 dropout: float = 0.0):
         super().__init__()
         self.height, self.width = height, width
+        encode_target(torch.zeros(1, 2), target_encoding)  # refuses an unknown one here
+        self.target_encoding = target_encoding
         if height is None:
             self.conv = None
             self.n_features = N_MEASUREMENTS
@@ -52,15 +77,16 @@ class Encoder(nn.Module):
         layers, c_in = [], 9
         for c_out in (32, 64, 128, 256):
             layers += [nn.Conv2d(c_in, c_out, kernel_size=4, stride=2), nn.LeakyReLU()]
+            layers += [nn.Dropout(dropout)] if dropout else []
             c_in = c_out
         # channels-last (NHWC) convolutions: oneDNN's fast path on CPU, 1.8x the NCHW update
         # here (benchmarks/learner_update.py); cuDNN takes them too
         self.conv = nn.Sequential(*layers).to(memory_format=torch.channels_last)
         self.n_features = 256 * h * w + N_MEASUREMENTS
 
-    @staticmethod
-    def measurements(obs) -> torch.Tensor:
-        return torch.cat([obs["speed"] / SPEED_SCALE, obs["target"] / TARGET_SCALE, obs["command"]], dim=-1)
+    def measurements(self, obs) -> torch.Tensor:
+        return torch.cat([obs["speed"] / SPEED_SCALE, encode_target(obs["target"].float(), self.target_encoding),
+                          obs["command"]], dim=-1)
 
     def normalise(self, obs) -> tuple[torch.Tensor | None, torch.Tensor]:
         images = None
@@ -81,19 +107,34 @@ class Encoder(nn.Module):
 
 
 class PolicyNetwork(nn.Module):
-    """Actor-critic: mean steer (tanh), mean throttle (sigmoid), value; fixed log-std."""
+    """Actor-critic: mean steer (tanh), mean throttle (sigmoid), value; log-std fixed (a buffer,
+    the paper) or learned (a parameter, from `log_std`). `value_head="separate"` gives the value
+    its own hidden layer over the encoder's features (for a state-only policy: its own MLP)."""
 
     def __init__(self, height: int | None = 144, width: int | None = 256, hidden: int = 512,
-                 log_std: tuple[float, float] = (-2.0, -3.2)):
+                 log_std: tuple[float, float] = (-2.0, -3.2), learn_log_std: bool = False,
+                 value_head: str = "shared", target_encoding: str = "linear"):
         super().__init__()
-        self.encoder = Encoder(height, width)
-        self.fc = nn.Sequential(nn.Linear(self.encoder.n_features, hidden), nn.LeakyReLU(), nn.Linear(hidden, 3))
-        self.register_buffer("log_std", torch.tensor(log_std, dtype=torch.float32))
+        if value_head not in VALUE_HEADS:
+            raise UsageError(f"value_head must be one of {', '.join(VALUE_HEADS)}, got {value_head!r}")
+        self.encoder = Encoder(height, width, target_encoding)
+        n = self.encoder.n_features
+        self.separate_value = value_head == "separate"
+        self.fc = nn.Sequential(nn.Linear(n, hidden), nn.LeakyReLU(), nn.Linear(hidden, 2 if self.separate_value else 3))
+        if self.separate_value:
+            self.value_fc = nn.Sequential(nn.Linear(n, hidden), nn.LeakyReLU(), nn.Linear(hidden, 1))
+        log_std = torch.tensor(log_std, dtype=torch.float32)
+        if learn_log_std:
+            self.log_std = nn.Parameter(log_std)
+        else:
+            self.register_buffer("log_std", log_std)
 
     def forward(self, obs):
-        out = self.fc(self.encoder(obs))
+        features = self.encoder(obs)
+        out = self.fc(features)
         mean = torch.stack([torch.tanh(out[:, 0]), torch.sigmoid(out[:, 1])], dim=-1)
-        return mean, out[:, 2]
+        value = self.value_fc(features)[:, 0] if self.separate_value else out[:, 2]
+        return mean, value
 
     def gaussian_log_prob(self, mean, action) -> torch.Tensor:
         z = (action - mean) / self.log_std.exp()
@@ -118,16 +159,25 @@ class PolicyNetwork(nn.Module):
 
 
 class Discriminator(nn.Module):
-    """GAIL critic D(s, a): same shape as the policy, the action as two extra inputs."""
+    """GAIL critic D(s, a): same shape as the policy, the action as two extra inputs; `dropout`
+    after every conv layer and the hidden layer (active in train mode only)."""
 
-    def __init__(self, height: int | None = 144, width: int | None = 256, hidden: int = 512):
+    def __init__(self, height: int | None = 144, width: int | None = 256, hidden: int = 512,
+                 target_encoding: str = "linear", dropout: float = 0.0):
         super().__init__()
-        self.encoder = Encoder(height, width)
-        self.fc = nn.Sequential(nn.Linear(self.encoder.n_features + 2, hidden), nn.LeakyReLU(), nn.Linear(hidden, 1))
+        self.encoder = Encoder(height, width, target_encoding, dropout)
+        self.hidden = nn.Sequential(nn.Linear(self.encoder.n_features + 2, hidden), nn.LeakyReLU(),
+                                    *([nn.Dropout(dropout)] if dropout else []))
+        self.out = nn.Linear(hidden, 1)
+
+    def score_and_hidden(self, images, measurements, action) -> tuple[torch.Tensor, torch.Tensor]:
+        """(D, the hidden layer's activations) on the normalised inputs (Encoder.normalise) and the action."""
+        h = self.hidden(torch.cat([self.encoder.features(images, measurements), action.float()], dim=-1))
+        return self.out(h).squeeze(-1), h
 
     def score(self, images, measurements, action) -> torch.Tensor:
         """D on the normalised inputs (Encoder.normalise) and the action."""
-        return self.fc(torch.cat([self.encoder.features(images, measurements), action.float()], dim=-1)).squeeze(-1)
+        return self.score_and_hidden(images, measurements, action)[0]
 
     def forward(self, obs, action) -> torch.Tensor:
         return self.score(*self.encoder.normalise(obs), action)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from mjdrive.agents.options import TARGET_ENCODINGS, VALUE_HEADS
 from mjdrive.errors import UsageError
 
 # The paper's Table I differs between its two routes; random routes are long, like the long one.
@@ -18,6 +19,8 @@ PER_TASK = {"short_route": dict(timesteps_per_update=2400, minibatch_size=300)}
 LONG = dict(timesteps_per_update=7200, minibatch_size=900)
 EVAL_PROTOCOLS = ("paper", "leaderboard")
 BACKENDS = ("local", "ray")
+ADVANTAGE_NORMS = ("rollout", "minibatch")
+COMPLETION_RESTARTS = ("start", "random")
 PRESETS = {
     "fast": (96, 54),  # the smallest 16:9 input with room for 4 stride-2 convolutions; minutes on a CPU
     "paper": (256, 144),  # the paper's cameras
@@ -49,8 +52,10 @@ class PPOConfig:
     """A policy checkpoint (e.g. runs/bc/best.pt) to start from; empty: from scratch (the paper)."""
     lr: float = 1e-4
     """Adam learning rate of the policy (Table I)."""
-    adam_eps: float = 1e-5
-    """Adam epsilon (CleanRL)."""
+    adam_eps: float = 1e-8
+    """Adam epsilon of the policy (the authors' code, gail-carla 1e4a437; the first version here: CleanRL's 1e-5)."""
+    adam_betas: tuple[float, float] = (0.9, 0.99)
+    """Adam betas of the policy (the authors' code; the first version here: torch's 0.9, 0.999)."""
     epochs: int = 4
     """PPO epochs over each rollout (Table I)."""
     timesteps_per_update: int = 0
@@ -63,6 +68,12 @@ class PPOConfig:
     """GAE lambda (Table I)."""
     clip: float = 0.1
     """Clipping range of the probability ratio (Table I)."""
+    value_clip: float = 0.1
+    """Clipping range of the value around its rollout estimate (the authors' code: 0.1; 0: unclipped, the
+    first version here)."""
+    advantage_norm: str = "rollout"
+    """Normalise advantages over the whole rollout (the authors' code) or per minibatch (CleanRL, the first
+    version here)."""
     value_coef: float = 0.5
     """Weight of the value loss (Table I)."""
     entropy_coef: float = 0.0
@@ -73,8 +84,23 @@ class PPOConfig:
     """Divide rewards by a running std of the discounted return."""
     hidden: int = 512
     """Width of the policy's hidden FC layer (the paper's network)."""
-    log_std: tuple[float, float] = (-2.0, -3.2)
-    """Fixed log-std of the Gaussian policy: steer, throttle (the paper)."""
+    log_std: tuple[float, float] = (-1.0, -2.0)
+    """Initial log-std of the Gaussian policy: steer, throttle. PPO alone learns it from here (measured here:
+    with the paper's fixed -2.0, -3.2 PPO on the dense reward never passed 53 / 80 in 400,800 interactions)."""
+    learn_log_std: bool = True
+    """Learn the log-std by gradient (PPO alone); GAIL and BC-GAIL keep the paper's fixed one."""
+    value_head: str = "separate"
+    """separate: the value has its own hidden layer (PPO alone, as SB3's MLP policy); shared: one hidden layer
+    with a linear value head (the paper's network, GAIL and BC-GAIL)."""
+    target_encoding: str = "log"
+    """How the target point enters the networks: log (direction, distance as log(1 + d / 10 m): under 3.7
+    on the long route) or linear (divided by 50 m, the first version: up to 5.3 on the long route)."""
+    restart_back_off: float = 20.0
+    """Training restarts at the last infraction start this many metres of route before it, so the approach
+    to a mistake is driven again (0: at the infraction, the paper; measured in docs/reproduction/ablation.md)."""
+    restart_after_completion: str = "start"
+    """Where a training episode starts after one that completed the route: start (the route start) or
+    random (a random dense point, the paper's 10% branch)."""
     eval_every: int = 1
     """Updates between deterministic evaluation episodes from the route start (0: never)."""
     eval_stochastic: bool = True
@@ -101,7 +127,8 @@ class PPOConfig:
         per_task = PER_TASK.get(self.task, LONG)
         out = dataclasses.replace(
             self, timesteps_per_update=self.timesteps_per_update or per_task["timesteps_per_update"],
-            minibatch_size=self.minibatch_size or per_task["minibatch_size"], log_std=tuple(self.log_std))
+            minibatch_size=self.minibatch_size or per_task["minibatch_size"], log_std=tuple(self.log_std),
+            adam_betas=tuple(self.adam_betas))
         out.validate()
         return out
 
@@ -131,6 +158,19 @@ class PPOConfig:
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0:
                 raise UsageError(f"{name} must be a finite number >= 0, got {v}")
+        for name, allowed in (("advantage_norm", ADVANTAGE_NORMS), ("value_head", VALUE_HEADS),
+                              ("target_encoding", TARGET_ENCODINGS),
+                              ("restart_after_completion", COMPLETION_RESTARTS)):
+            if getattr(self, name) not in allowed:
+                raise UsageError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        for name in ("value_clip", "restart_back_off"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v < 0:
+                raise UsageError(f"{name} must be a finite number >= 0, got {v}")
+        if len(self.log_std) != 2 or not all(math.isfinite(float(x)) for x in self.log_std):
+            raise UsageError(f"log_std must be two finite numbers (steer, throttle), got {self.log_std!r}")
+        if len(self.adam_betas) != 2 or not all(0 <= float(b) < 1 for b in self.adam_betas):
+            raise UsageError(f"adam_betas must be two numbers in [0, 1), got {self.adam_betas!r}")
         if self.eval_protocol not in EVAL_PROTOCOLS:
             raise UsageError(f"eval_protocol must be paper or leaderboard, got {self.eval_protocol!r}")
 
@@ -139,11 +179,22 @@ class PPOConfig:
         return PRESETS[self.preset]
 
 
-def ppo_loss(log_prob, old_log_prob, advantages, values, returns, clip: float, value_coef: float):
-    """(policy loss, value loss) of one minibatch: the clipped surrogate on advantages normalised
-    within the minibatch, and 0.5 * squared error of the value."""
-    adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8) if len(advantages) > 1 else advantages
+def normalise_advantages(advantages):
+    """(A - mean) / std over the given advantages (numpy or torch)."""
+    return (advantages - advantages.mean()) / (advantages.std() + 1e-8) if len(advantages) > 1 else advantages
+
+
+def ppo_loss(log_prob, old_log_prob, advantages, values, returns, clip: float, value_coef: float,
+             old_values=None, value_clip: float = 0.0, normalise: bool = True):
+    """(policy loss, value loss) of one minibatch: the clipped surrogate (on advantages normalised
+    within the minibatch when `normalise`; the learner may have normalised them over the rollout),
+    and 0.5 * squared error of the value, clipped to `value_clip` around `old_values` when given
+    (the larger of the clipped and unclipped errors, as PPO2 and the authors' code)."""
+    adv = normalise_advantages(advantages) if normalise else advantages
     ratio = (log_prob - old_log_prob).exp()
     surrogate = (-adv * ratio).maximum(-adv * ratio.clamp(1 - clip, 1 + clip)).mean()
-    value_loss = 0.5 * ((values - returns) ** 2).mean()
-    return surrogate, value_coef * value_loss
+    error = (values - returns) ** 2
+    if value_clip and old_values is not None:
+        clipped = old_values + (values - old_values).clamp(-value_clip, value_clip)
+        error = error.maximum((clipped - returns) ** 2)
+    return surrogate, value_coef * 0.5 * error.mean()

@@ -9,8 +9,10 @@ import numpy as np
 
 
 def plot_curve(log: list[dict], path, title: str) -> Path:
-    """Paper score vs environment interactions: stochastic training episodes and the
-    deterministic (and stochastic) evaluations from the route start (the paper's figures 5 and 6)."""
+    """Two panels against environment interactions. Top: the paper score of the stochastic training
+    episodes and of the deterministic (and stochastic) evaluations from the route start (the paper's
+    figures 5 and 6). Bottom, what explains the top: the critic's held-out Wasserstein estimate and
+    accuracy, the raw reward's mean and std, alpha and the BC loss (those the run has)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -18,18 +20,30 @@ def plot_curve(log: list[dict], path, title: str) -> Path:
 
     from mjdrive.viz import save_figure, styled_axes
 
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
-    x = [e["interactions"] for e in log if e.get("train_score") is not None]
-    ax.plot(x, [e["train_score"] for e in log if e.get("train_score") is not None], color="tab:blue", alpha=0.8,
-            label="training episodes (stochastic, from restart points)")
-    ev = [e for e in log if e.get("eval_score") is not None]
-    ax.plot([e["interactions"] for e in ev], [e["eval_score"] for e in ev], color="tab:red", marker="o", ms=3,
-            label="evaluation (deterministic, from the route start)")
-    st = [e for e in log if e.get("eval_stochastic_score") is not None]
-    if st:
-        ax.plot([e["interactions"] for e in st], [e["eval_stochastic_score"] for e in st], color="tab:green",
-                marker=".", ms=3, alpha=0.8, label="evaluation (stochastic, from the route start)")
-    styled_axes(ax, title, "environment interactions", "paper score (dense points crossed without a mistake)")
+    fig, (ax, diag) = plt.subplots(2, 1, figsize=(7, 7.5), dpi=100, sharex=True)
+
+    def series(key):
+        pts = [(e["interactions"], e[key]) for e in log if e.get(key) is not None]
+        return ([x for x, _ in pts], [y for _, y in pts]) if pts else None
+
+    for key, color, style, label in (
+            ("train_score", "tab:blue", {}, "training episodes (stochastic, from restart points)"),
+            ("eval_score", "tab:red", dict(marker="o", ms=3), "evaluation (deterministic, from the route start)"),
+            ("eval_stochastic_score", "tab:green", dict(marker=".", ms=3),
+             "evaluation (stochastic, from the route start)")):
+        if series(key):
+            ax.plot(*series(key), color=color, alpha=0.8, label=label, **style)
+    styled_axes(ax, title, "", "paper score (dense points crossed without a mistake)")
+    for key, color, label in (("w_estimate", "tab:purple", "critic: held-out Wasserstein estimate"),
+                              ("critic_accuracy", "tab:orange", "critic: P(D_expert > D_policy)"),
+                              ("reward_raw_mean", "tab:brown", "reward before normalisation: mean"),
+                              ("reward_raw_std", "tab:pink", "reward before normalisation: std"),
+                              ("alpha", "tab:gray", "alpha (weight of BC)"),
+                              ("bc_loss", "tab:olive", "BC loss (nats)")):
+        if series(key):
+            diag.plot(*series(key), color=color, lw=1.2, label=label)
+    styled_axes(diag, "what explains it", "environment interactions", "value")
+    diag.legend(fontsize=7, loc="best")
     fig.tight_layout()
     return save_figure(fig, path)
 

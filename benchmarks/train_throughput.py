@@ -27,11 +27,10 @@ import torch
 
 from mjdrive.actors import Actors
 from mjdrive.agents.bcgail import BCGAILConfig
-from mjdrive.agents.critic import Critic
 from mjdrive.agents.gail import GAILConfig
-from mjdrive.agents.learner import (ExpertData, actor_specs, camera_dict, critic_rewards, critic_update, ppo_update,
-                                    train)
-from mjdrive.agents.networks import PolicyNetwork, to_tensors
+from mjdrive.agents.learner import (ExpertData, actor_specs, camera_dict, critic_rewards, critic_update, make_critic,
+                                    make_policy, ppo_update, train)
+from mjdrive.agents.networks import to_tensors
 from mjdrive.agents.ppo import PPOConfig
 from mjdrive.agents.rollout import collect, gae, stack_obs
 
@@ -44,7 +43,7 @@ def measure(cls, n: int, args) -> dict:
     camera = camera_dict(config)
     h, w = (camera["height"], camera["width"]) if camera else (None, None)
     torch.manual_seed(0)
-    policy = PolicyNetwork(h, w, config.hidden, config.log_std)
+    policy = make_policy(config, h, w)
     specs, _ = actor_specs(config)
     steps = config.timesteps_per_update // n
     with Actors(specs) as actors:
@@ -69,16 +68,17 @@ def measure(cls, n: int, args) -> dict:
             for _ in range(20):
                 policy(single)
             inference_one = (time.perf_counter() - t0) / 20  # what one actor would pay per step
-    optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr, eps=config.adam_eps)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr, eps=config.adam_eps, betas=config.adam_betas)
     rng = np.random.default_rng(0)
     t0 = time.perf_counter()
     expert = None
     rewards = rollout.env_rewards
     if isinstance(config, GAILConfig):
-        expert = ExpertData(config.dataset, camera)
+        expert = ExpertData(config.dataset, camera, need_executed=config.critic_actions == "executed")
         t0 = time.perf_counter()
-        critic = Critic(h, w, config.critic_hidden, config.critic_lr, config.critic_betas, config.gp_weight, config.reward)
-        critic_update(critic, rollout, expert, config, rng, None)
+        critic = make_critic(config, h, w)
+        # an update after the warm-up: the critic's steady-state cost
+        critic_update(critic, rollout, expert, config, rng, None, update=config.critic_warmup_updates)
         rewards = critic_rewards(critic, rollout)
     adv, ret = gae(rewards, rollout.values, rollout.dones, rollout.trunc_values, rollout.last_values, 0.99, 0.95)
     ppo_update(policy, optimizer, rollout, adv, ret, config, rng, expert if isinstance(config, BCGAILConfig) else None,

@@ -43,6 +43,7 @@ DOMAINS = (DOMAIN, "town02")
 PROTOCOL_NAMES = ("paper", "leaderboard")
 MODES = ("evaluation", "training")
 SPLITS = ("train", "eval")
+COMPLETION_RESTARTS = ("random", "start")
 TRAIN_SEED_RANGE = (0, EVAL_SEED_START)
 
 
@@ -57,6 +58,12 @@ class TaskConfig:
     mode: str = "evaluation"
     """evaluation: every episode from the route start; training: restart at the last infraction
     (90%) or at a random dense point (10%)."""
+    restart_back_off: float = 0.0
+    """training mode: a restart at the last infraction starts this many metres of route before it (0: at
+    it, the paper)."""
+    restart_after_completion: str = "random"
+    """training mode: where the episode after one that completed the route starts: random (a random dense
+    point, as any non-restart) or start (the route start)."""
     protocol: str = "paper"
     """paper: every infraction ends the episode; leaderboard: CARLA's rules, only route deviation,
     blocking, timeout and divergence end it."""
@@ -85,9 +92,13 @@ class TaskConfig:
     from the task's seed)."""
 
     def __post_init__(self):
-        for name, allowed in (("mode", MODES), ("protocol", PROTOCOL_NAMES), ("split", SPLITS)):
+        for name, allowed in (("mode", MODES), ("protocol", PROTOCOL_NAMES), ("split", SPLITS),
+                              ("restart_after_completion", COMPLETION_RESTARTS)):
             if getattr(self, name) not in allowed:
                 raise UsageError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        if not (isinstance(self.restart_back_off, (int, float)) and np.isfinite(self.restart_back_off)
+                and self.restart_back_off >= 0):
+            raise UsageError(f"restart_back_off must be a finite number of metres >= 0, got {self.restart_back_off!r}")
         if not isinstance(self.traffic, (int, np.integer)) or isinstance(self.traffic, bool) or self.traffic < 0:
             raise UsageError(f"traffic must be a number of vehicles >= 0, got {self.traffic!r}")
         if self.lights is not None and not isinstance(self.lights, bool):
@@ -145,7 +156,8 @@ def make_task_environment(route_or_fn, seed=None, config: TaskConfig = TaskConfi
     extras = (config.traffic, config.signals)
     render_xml = world_xml(net.spec, geometry, config.quality, town, True, *extras)
     traffic = Traffic(net, config.traffic, config.signals) if config.traffic or config.signals else None
-    kwargs = dict(cameras=cam, mode=config.mode, brake=config.brake, infraction_config=config.infraction_config,
+    kwargs = dict(cameras=cam, mode=config.mode, restart_back_off=config.restart_back_off,
+                  restart_after_completion=config.restart_after_completion, brake=config.brake, infraction_config=config.infraction_config,
                   random=seed, end_on=PROTOCOLS[config.protocol], render_xml=render_xml,
                   full_model=config.full_model, traffic=traffic,
                   lighting=config.lighting)

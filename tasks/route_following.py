@@ -73,7 +73,8 @@ class RouteTask(base.Task):
     def __init__(self, network, route: Route | None = None, route_fn=None, cameras: CameraConfig | None = CameraConfig(),
                  mode: str = EVALUATION, brake: bool = False,
                  infraction_config: InfractionConfig = InfractionConfig(), end_on=END_ON_ANY, random=None,
-                 render_xml: str | None = None, full_model: bool = False, traffic=None, lighting=None):
+                 render_xml: str | None = None, full_model: bool = False, traffic=None, lighting=None,
+                 restart_back_off: float = 0.0, restart_after_completion: str = "random"):
         if mode not in (EVALUATION, TRAINING):
             raise UsageError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
         if (route is None) == (route_fn is None):
@@ -86,6 +87,8 @@ class RouteTask(base.Task):
         self._route_fn = route_fn
         self.cameras = cameras
         self.mode = mode
+        self.restart_back_off = float(restart_back_off)  # metres of route before the infraction point
+        self.restart_after_completion = restart_after_completion
         self.brake = brake
         self.infraction_config = infraction_config
         unknown = set(end_on) - set(KINDS)
@@ -132,13 +135,19 @@ class RouteTask(base.Task):
 
     def initialize_episode(self, physics):
         """Place the car: at the route start in evaluation; in training where the last
-        infraction happened (90%, on the same route) or at a random dense point (10%, on a
-        newly drawn route for random_route)."""
+        infraction happened, less `restart_back_off` metres of route (90%, on the same route), or
+        at a random dense point (10%, on a newly drawn route for random_route); after a completed
+        route at the route start when `restart_after_completion` is "start"."""
         self._bind(physics)
+        completed = hasattr(self, "_ended_by") and self.status == "completed"
         restart = (self.mode == TRAINING and self._restart_index is not None
                    and self.random.uniform() < RESTART_AT_INFRACTION)
-        if restart:  # same route, where the mistake was
-            start = self._restart_index
+        if restart:  # same route, a little before where the mistake was
+            start = self.backed_off(self._restart_index)
+        elif self.mode == TRAINING and completed and self.restart_after_completion == "start":
+            if self._route_fn is not None:
+                self._set_route(self._route_fn(self.random))
+            start = 0
         else:
             if self._route_fn is not None:
                 self._set_route(self._route_fn(self.random))
@@ -166,6 +175,13 @@ class RouteTask(base.Task):
         self._positions = [self.world.position[:2].copy()]
         self._times = [0.0]
         self._start_index = start
+
+    def backed_off(self, index: int) -> int:
+        """The dense point `restart_back_off` metres of route before dense point `index` (or the start)."""
+        if not self.restart_back_off:
+            return index
+        s = self.route.dense_s
+        return int(np.searchsorted(s, s[index] - self.restart_back_off, side="left"))
 
     # -- specs ---------------------------------------------------------------------------------
     def action_spec(self, physics):

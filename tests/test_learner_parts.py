@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
+from mjdrive.agents.bcgail import BCGAILConfig
+from mjdrive.agents.gail import GAILConfig
 from mjdrive.agents.critic import Critic, gradient_penalty
 from mjdrive.agents.ppo import PPOConfig, ppo_loss
 from mjdrive.agents.rollout import ReturnNormaliser, gae
@@ -95,21 +96,12 @@ def test_return_normaliser_divides_by_the_running_std_of_returns():
     np.testing.assert_array_equal(again(rewards[:5], np.zeros((5, 1), bool)), norm(rewards[:5], np.zeros((5, 1), bool)))
 
 
-def test_alpha_follows_its_schedule():
-    c = BCGAILConfig(dataset="x")
-    assert alpha_at(c, 0) == 1.0
-    assert alpha_at(c, 10) == pytest.approx(0.5)
-    assert alpha_at(c, 20) == pytest.approx(0.25)
-    h = BCGAILConfig(dataset="x", alpha=0.8, alpha_half_life=4)
-    assert alpha_at(h, 4) == pytest.approx(0.4) and alpha_at(h, 8) == pytest.approx(0.2)
-    d = BCGAILConfig(dataset="x", alpha_decay=0.9)
-    assert alpha_at(d, 3) == pytest.approx(0.729)
-
-
 def test_table_one_defaults_and_per_route_values():
-    s = PPOConfig(task="short_route").resolved()
+    s = GAILConfig(task="short_route", dataset="x").resolved()
     assert (s.lr, s.epochs, s.minibatch_size, s.gamma, s.gae_lambda, s.clip, s.value_coef, s.entropy_coef,
             s.timesteps_per_update, s.log_std) == (1e-4, 4, 300, 0.99, 0.95, 0.1, 0.5, 0.0, 2400, (-2.0, -3.2))
+    assert not s.learn_log_std and s.value_head == "shared"  # the paper's network
+    assert PPOConfig().learn_log_std and PPOConfig().value_head == "separate"  # PPO alone: what it needs
     long = PPOConfig(task="long_route").resolved()
     assert (long.minibatch_size, long.timesteps_per_update) == (900, 7200)
     with pytest.raises(ValueError, match="multiple of actors"):

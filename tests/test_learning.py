@@ -8,7 +8,7 @@ import json
 import pytest
 
 from mjdrive.agents.bcgail import BCGAILConfig
-from mjdrive.agents.gail import GAILConfig
+from mjdrive.agents.gail import FIRST_VERSION, FIRST_VERSION_ALPHA, GAILConfig
 from mjdrive.agents.learner import train
 from mjdrive.agents.ppo import PPOConfig
 
@@ -42,9 +42,12 @@ def test_ppo_alone_learns_the_short_route_from_its_dense_reward(tmp_path):
 
 @pytest.mark.slow
 def test_bcgail_from_scratch_drives_the_short_route(tmp_path, fast_demos):
-    """BC-GAIL at the fast preset with the paper's settings (Table I, alpha from 1 halving every
-    10 updates) reaches >= 75 / 80 in its deterministic evaluation within the budget."""
-    config = BCGAILConfig(out=str(tmp_path), dataset=str(fast_demos), actors=10, interactions=BCGAIL_BUDGET)
+    """BC-GAIL at the fast preset with Table I and the first version's critic and alpha (from 1,
+    halving every 10 updates; `FIRST_VERSION`, reachable by flags) reaches >= 75 / 80 in its
+    deterministic evaluation within the budget. (The authors' critic schedule costs ~70 critic
+    steps an update at this preset: the state-preset tests below check that recipe.)"""
+    config = BCGAILConfig(out=str(tmp_path), dataset=str(fast_demos), actors=10, interactions=BCGAIL_BUDGET,
+                          **FIRST_VERSION, **FIRST_VERSION_ALPHA)
     train(config, progress=False)
     log = _log(tmp_path)
     assert max(e["eval_score"] for e in log) >= 75, [e["eval_score"] for e in log]
@@ -53,14 +56,15 @@ def test_bcgail_from_scratch_drives_the_short_route(tmp_path, fast_demos):
 
 @pytest.mark.slow
 def test_gail_from_scratch_critic_learns_to_tell_the_expert_from_the_policy(tmp_path, fast_demos):
-    """GAIL from scratch, Table I settings. Within this budget the critic separates the expert's
+    """GAIL from scratch, Table I settings and the first version's critic (`FIRST_VERSION`). Within this budget the critic separates the expert's
     samples from the policy's: its Wasserstein estimate E_expert[D] - E_policy[D] grows update
     after update. The policy's own scores do not yet move reliably: measured here over seeds 0-2,
     its deterministic evaluations went 34 -> 17, 46 -> 47 and 10 -> 20 over the same five updates
     while the gap grew 36x, 83x and 38x (one evaluation episode is noisy, and the untrained policy
     already drives the straight part), so this test does not assert them; the README gives GAIL's
     short-route curves."""
-    config = GAILConfig(out=str(tmp_path), dataset=str(fast_demos), actors=10, interactions=GAIL_BUDGET)
+    config = GAILConfig(out=str(tmp_path), dataset=str(fast_demos), actors=10, interactions=GAIL_BUDGET,
+                        **FIRST_VERSION)
     train(config, progress=False)
     log = _log(tmp_path)
     gaps = [e["wasserstein"] for e in log]

@@ -1,0 +1,229 @@
+"""The authors' GAIL recipe, part by part: the critic's schedule and bounds, the expert actions it
+sees, alpha per route, restarts that keep the whole route in the data, the target's encoding and
+PPO's value clipping (issue "GAIL that learns")."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import mjdrive.tasks
+from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
+from mjdrive.agents.critic import Critic, consistency_term, ranking_accuracy
+from mjdrive.agents.gail import GAILConfig, critic_epochs_at
+from mjdrive.agents.learner import ExpertData, critic_batches, start_histogram
+from mjdrive.agents.networks import Discriminator, encode_target
+from mjdrive.agents.ppo import PPOConfig, ppo_loss
+from mjdrive.errors import UsageError
+
+
+@pytest.fixture(scope="module")
+def noisy_demos(tmp_path_factory):
+    from mjdrive.dataset import record
+
+    path = tmp_path_factory.mktemp("demos") / "noisy.h5"
+    record("short_route", 2, path, cameras=False, steer_noise=0.2, progress=False)
+    return path
+
+
+def test_critic_schedule_is_the_authors_warm_up_then_epochs_of_minibatches():
+    short = GAILConfig(dataset="x").resolved()
+    assert [critic_epochs_at(short, u) for u in range(6)] == [20, 16, 13, 10, 4, 4]
+    long = GAILConfig(dataset="x", task="long_route").resolved()
+    assert [critic_epochs_at(long, u) for u in range(6)] == [10, 8, 6, 5, 2, 2]
+    rng = np.random.default_rng(0)
+    # 2,400 rollout steps, 2,327 expert samples, minibatches of 128: 18 steps an epoch
+    warm, after = (critic_batches(short, u, 2400, 2327, rng) for u in (0, 4))
+    assert len(warm) == 20 * 18 and len(after) == 4 * 18
+    epoch = after[:18]
+    policy = np.concatenate([p for p, _ in epoch])
+    assert all(len(p) == len(e) == 128 for p, e in epoch)
+    assert len(np.unique(policy)) == len(policy)  # an epoch draws each rollout step at most once
+    first_version = GAILConfig(dataset="x", critic_updates=4, critic_batch=300).resolved()
+    steps = critic_batches(first_version, 0, 2400, 2327, rng)
+    assert len(steps) == 4 and all(len(p) == 300 for p, _ in steps)
+
+
+def test_tanh_bounds_the_wasserstein_terms_and_the_reward_uses_the_raw_output():
+    torch.manual_seed(0)
+    obs = {"speed": np.full((64, 1), 4.0, np.float32), "target": np.tile([[20.0, 1.0]], (64, 1)).astype(np.float32),
+           "command": np.tile(np.eye(6, dtype=np.float32)[3], (64, 1))}
+    good, bad = np.tile([[0.0, 0.5]], (64, 1)).astype(np.float32), np.tile([[0.9, 0.0]], (64, 1)).astype(np.float32)
+    out = {}
+    for bound in ("tanh", "none"):
+        critic = Critic(None, None, 32, 1e-3, (0.9, 0.99), 0.0, "softplus", bound=bound)
+        with torch.no_grad():
+            critic.net.out.weight.mul_(1e4)  # a critic with a huge output range
+        out[bound] = critic.update(obs, bad, obs, good)["wasserstein"]
+        d = critic.scores(obs, bad)
+        np.testing.assert_allclose(critic.rewards(obs, bad), np.logaddexp(0.0, d.astype(np.float64)), rtol=1e-4)
+    assert abs(out["tanh"]) <= 2.0 < abs(out["none"])
+
+
+def test_consistency_term_needs_dropout_and_measures_two_passes():
+    torch.manual_seed(0)
+    inputs = (None, torch.rand(16, 9), torch.rand(16, 2))
+    assert consistency_term(Discriminator(None, None, 32, dropout=0.0).train(), inputs).item() == 0.0
+    assert consistency_term(Discriminator(None, None, 32, dropout=0.5).train(), inputs).item() > 0.0
+    with pytest.raises(UsageError, match="dropout"):
+        GAILConfig(dataset="x", critic_dropout=0.0).resolved()
+    GAILConfig(dataset="x", critic_dropout=0.0, critic_ct_weight=0.0).resolved()
+
+
+def test_ranking_accuracy_counts_ordered_pairs():
+    assert ranking_accuracy(np.array([3.0, 4.0]), np.array([1.0, 2.0])) == 1.0
+    assert ranking_accuracy(np.array([1.0, 2.0]), np.array([3.0, 4.0])) == 0.0
+    assert ranking_accuracy(np.array([1.0, 3.0]), np.array([2.0])) == 0.5
+    assert ranking_accuracy(np.array([2.0]), np.array([2.0])) == 0.5  # a tie counts half
+
+
+def test_the_critic_gets_the_executed_actions_and_bc_the_labels(noisy_demos, tmp_path):
+    import h5py
+    import shutil
+
+    expert = ExpertData(noisy_demos, None, need_executed=True)
+    idx = np.arange(0, expert.n, 7)
+    _, labels = expert.take(idx, "labels")
+    _, executed = expert.take(idx, "executed")
+    with h5py.File(noisy_demos, "r") as f:
+        np.testing.assert_array_equal(executed, f["executed_actions"][idx])
+        np.testing.assert_array_equal(labels, f["actions"][idx])
+    assert np.abs(executed[:, 0] - labels[:, 0]).mean() > 0.05  # steering noise 0.2 was executed
+    np.testing.assert_array_equal(labels[:, 1], executed[:, 1])
+    on_disk = ExpertData(noisy_demos, None, memory_limit=0, need_executed=True)
+    np.testing.assert_array_equal(on_disk.take(idx, "executed")[1], executed)
+    assert GAILConfig(dataset="x").critic_actions == "executed"
+    old = tmp_path / "old.h5"
+    shutil.copy(noisy_demos, old)
+    with h5py.File(old, "a") as f:
+        del f["executed_actions"]
+    with pytest.raises(UsageError, match="--critic-actions labels"):
+        ExpertData(old, None, need_executed=True)
+
+
+def test_alpha_per_route_is_the_authors_and_the_first_schedule_stays_reachable():
+    short = BCGAILConfig(dataset="x").resolved()
+    assert alpha_at(short, 0) == alpha_at(short, 105) == 0.125
+    long = BCGAILConfig(dataset="x", task="long_route").resolved()
+    assert alpha_at(long, 105) == pytest.approx(0.125 * 0.99 ** 105)
+    first = BCGAILConfig(dataset="x", alpha=1.0, alpha_half_life=10).resolved()
+    assert alpha_at(first, 10) == pytest.approx(0.5) and alpha_at(first, 20) == pytest.approx(0.25)
+    assert alpha_at(BCGAILConfig(dataset="x", alpha_decay=0.9).resolved(), 3) == pytest.approx(0.125 * 0.729)
+
+
+def _drive_into_the_curb(env):
+    """Full left lock until the episode ends; returns the dense points crossed."""
+    ts = env.reset()
+    while not ts.last():
+        ts = env.step(np.array([-1.0, 0.6]))
+    return env.task.tracker.crossed
+
+
+def test_training_restarts_back_off_along_the_route():
+    env = mjdrive.tasks.load("long_route", cameras=False, mode="training", restart_back_off=30.0, seed=3)
+    task = env.task
+    s = task.route.dense_s
+    for k in (0, 5, 100, 700):
+        b = task.backed_off(k)
+        assert b <= k and (b == 0 or s[k] - s[b] <= 30.0 < s[k] - s[b - 1])
+    backed = 0
+    for _ in range(6):
+        crossed = _drive_into_the_curb(env)
+        expected = task.backed_off(min(crossed, task.route.n_dense - 1))
+        env.reset()
+        backed += task.start_index == expected
+        if task.start_index == expected and expected:
+            assert s[crossed] - s[task.start_index] > 25.0
+    assert backed >= 4  # 90% of restarts are at the infraction (less the back-off), 10% at random
+
+
+def test_a_completed_route_is_followed_by_the_route_start():
+    from mjdrive.expert import Expert, ExpertConfig, run_expert_episode
+
+    env = mjdrive.tasks.load("short_route", cameras=False, mode="training", restart_after_completion="start",
+                             seed=0)
+    for _ in range(3):
+        run_expert_episode(env, Expert(env, ExpertConfig(steer_noise=0.0), seed=0))
+        assert env.task.status == "completed"
+        env.reset()
+        assert env.task.start_index == 0
+    with pytest.raises(UsageError, match="restart_after_completion"):
+        mjdrive.tasks.load("short_route", cameras=False, restart_after_completion="middle")
+
+
+def test_start_histogram_bins_where_episodes_began():
+    eps = [{"start_index": 0, "paper_score_max": 80}, {"start_index": 40, "paper_score_max": 40},
+           {"start_index": 79, "paper_score_max": 1}]
+    assert start_histogram(eps) == [1, 0, 0, 0, 0, 1, 0, 0, 0, 1]
+
+
+def test_the_log_target_encoding_does_not_saturate_on_the_long_route(town01):
+    from mjdrive.route import long_route
+
+    route = long_route(town01)
+    # every dense point against the sparse point after it: the targets the car sees on the route
+    nxt = np.searchsorted(route.sparse_idx, np.arange(route.n_dense), side="right").clip(max=len(route.sparse_idx) - 1)
+    target = torch.from_numpy((route.sparse[nxt] - route.dense).astype(np.float32))
+    linear, log = (encode_target(target, e).norm(dim=-1) for e in ("linear", "log"))
+    assert linear.max() > 5.0  # the first version: 263.5 m / 50 m
+    assert log.max() < 4.0 and log.min() >= 0  # 3.66 at most: 379 m to the next sparse point
+    close = torch.tensor([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]])
+    assert encode_target(close, "log")[1:, 0].tolist() == pytest.approx([0.05, 0.1], rel=0.06)  # ~d / 10 m near 0
+    assert torch.isfinite(encode_target(close, "log")).all()
+
+
+def test_a_checkpoint_rebuilds_the_network_it_was_trained_with():
+    from mjdrive.agents.checkpoint import policy_from_checkpoint
+    from mjdrive.agents.learner import make_policy
+
+    config = PPOConfig(preset="state").resolved()
+    net = make_policy(config, None, None)
+    data = {"camera": None, "config": {**vars(config)}, "policy": net.state_dict()}
+    again = policy_from_checkpoint(data)
+    assert again.encoder.target_encoding == "log" and again.separate_value
+    assert isinstance(again.log_std, torch.nn.Parameter)
+    # a checkpoint of the first version names none of these: it was linear, shared, fixed
+    old = make_policy(PPOConfig(preset="state", target_encoding="linear", value_head="shared",
+                                learn_log_std=False).resolved(), None, None)
+    cfg = {k: v for k, v in vars(config).items() if k not in ("target_encoding", "value_head", "learn_log_std")}
+    rebuilt = policy_from_checkpoint({"camera": None, "config": cfg, "policy": old.state_dict()})
+    assert rebuilt.encoder.target_encoding == "linear" and not rebuilt.separate_value
+
+
+def test_value_loss_is_clipped_around_the_rollout_value():
+    values, old, returns = torch.tensor([1.0, 0.0]), torch.tensor([0.0, 0.0]), torch.tensor([2.0, 0.5])
+    lp = torch.zeros(2)
+    _, unclipped = ppo_loss(lp, lp, torch.ones(2), values, returns, 0.1, 1.0)
+    _, clipped = ppo_loss(lp, lp, torch.ones(2), values, returns, 0.1, 1.0, old_values=old, value_clip=0.1)
+    assert unclipped.item() == pytest.approx(0.5 * (1.0 + 0.25) / 2)
+    # sample 0: max((1 - 2)^2, (0.1 - 2)^2) = 3.61; sample 1: max(0.25, (0 - 0.5)^2) = 0.25
+    assert clipped.item() == pytest.approx(0.5 * (3.61 + 0.25) / 2)
+    adv = torch.tensor([1.0, 3.0])
+    a, _ = ppo_loss(lp, lp, adv, values, returns, 0.1, 1.0, normalise=False)
+    assert a.item() == pytest.approx(-2.0)  # the advantages as given (normalised over the rollout before)
+
+
+def test_a_run_logs_what_explains_its_curve(tmp_path, noisy_demos):
+    """A real (tiny) GAIL run with the authors' schedule: each update's critic steps follow the
+    warm-up, and the diagnostics are in log.jsonl and in curve.png's second panel."""
+    import json
+
+    from mjdrive.agents.learner import train
+
+    config = GAILConfig(out=str(tmp_path), dataset=str(noisy_demos), preset="state", actors=2,
+                        timesteps_per_update=200, minibatch_size=100, hidden=32, critic_hidden=32, critic_batch=32,
+                        critic_warmup_updates=3, critic_warmup_epochs=6, critic_epochs=2, interactions=800,
+                        eval_stochastic=False)
+    train(config, progress=False)
+    log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    per_epoch = 200 // 32  # 6 minibatches of 32 from a rollout of 200 (the expert has more samples)
+    assert [e["critic_steps"] for e in log] == [6 * per_epoch, 4 * per_epoch, 2 * per_epoch, 2 * per_epoch]
+    for e in log:
+        assert -2.0 <= e["w_estimate"] <= 2.0 and 0.0 <= e["critic_accuracy"] <= 1.0
+        assert e["reward_raw_mean"] > 0 and e["reward_raw_std"] > 0  # -log(1 - sigmoid(D)) > 0, not constant
+        assert sum(e["start_hist"]) == e["train_episodes"] and len(e["start_hist"]) == 10
+        assert math.isfinite(e["consistency_term"]) and e["consistency_term"] > 0
+    from PIL import Image
+
+    assert Image.open(tmp_path / "curve.png").size[1] > 600  # two panels: scores, then the diagnostics
