@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from mjdrive.agents.ppo import PPOConfig
+from mjdrive.agents.ppo import FIRST_VERSION_PPO, PPOConfig
 from mjdrive.errors import UsageError
 
 REWARD_KINDS = ("softplus", "linear", "sigmoid")
@@ -22,10 +22,8 @@ CRITIC_ACTIONS = ("executed", "labels")
 # that learns" switched off. `GAILConfig(**FIRST_VERSION)` (BCGAILConfig: also FIRST_VERSION_ALPHA)
 # trains exactly as that version did; the ablation adds the changes back one at a time.
 FIRST_VERSION = dict(
-    critic_updates=4, critic_batch=0, critic_hidden=512, critic_bound="none", critic_dropout=0.0,
-    critic_ct_weight=0.0, critic_max_grad_norm=0.0, critic_actions="labels", adam_eps=1e-5,
-    adam_betas=(0.9, 0.999), value_clip=0.0, advantage_norm="minibatch", target_encoding="linear",
-    restart_back_off=0.0, restart_after_completion="random")
+    FIRST_VERSION_PPO, critic_updates=4, critic_batch=0, critic_hidden=512, critic_bound="none", critic_dropout=0.0,
+    critic_ct_weight=0.0, critic_max_grad_norm=0.0, critic_actions="labels")
 FIRST_VERSION_ALPHA = dict(alpha=1.0, alpha_half_life=10.0)
 CRITIC_PER_TASK = {"short_route": dict(critic_epochs=4, critic_warmup_epochs=20)}
 CRITIC_LONG = dict(critic_epochs=2, critic_warmup_epochs=10)

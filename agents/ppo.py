@@ -21,6 +21,11 @@ EVAL_PROTOCOLS = ("paper", "leaderboard")
 BACKENDS = ("local", "ray")
 ADVANTAGE_NORMS = ("rollout", "minibatch")
 COMPLETION_RESTARTS = ("start", "random")
+# PPO's and the tasks' settings of the first version here (agents/gail.py's FIRST_VERSION adds the
+# critic's): `PPOConfig(**FIRST_VERSION_PPO)` trains as that version did.
+FIRST_VERSION_PPO = dict(adam_eps=1e-5, adam_betas=(0.9, 0.999), value_clip=0.0, advantage_norm="minibatch",
+                         target_encoding="linear", restart_back_off=0.0, restart_after_completion="random",
+                         learn_log_std=False, value_head="shared")
 PRESETS = {
     "fast": (96, 54),  # the smallest 16:9 input with room for 4 stride-2 convolutions; minutes on a CPU
     "paper": (256, 144),  # the paper's cameras
