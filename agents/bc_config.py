@@ -27,9 +27,10 @@ class BCConfig:
     """Width of the hidden FC layer."""
     log_std: tuple[float, float] = (-2.0, -3.2)
     """Fixed log-std of the Gaussian policy: steer, throttle (the paper's values)."""
-    target_encoding: str = "log"
-    """How the target point enters the network: log (direction, distance as log(1 + d / 10 m)) or linear
-    (divided by 50 m, the first version); see agents/networks.py."""
+    target_encoding: str = "linear"
+    """How the target point enters the network: linear (divided by 50 m; every BC figure in the docs was
+    measured with it) or log (direction, distance as log(1 + d / 10 m), the learners' default; a BC
+    policy meant for `train ... --init` must match the learner's); see agents/networks.py."""
     seed: int = 0
     """Seed of the split, the shuffling and the initial weights."""
     device: str = "cpu"

@@ -105,7 +105,7 @@ class PPOConfig:
     to a mistake is driven again (0: at the infraction, the paper; measured in docs/reproduction/ablation.md)."""
     restart_after_completion: str = "start"
     """Where a training episode starts after one that completed the route: start (the route start) or
-    random (a random dense point, the paper's 10% branch)."""
+    random (a random dense point, the paper's branch for one episode in ten)."""
     eval_every: int = 1
     """Updates between deterministic evaluation episodes from the route start (0: never)."""
     eval_stochastic: bool = True

@@ -227,3 +227,18 @@ def test_a_run_logs_what_explains_its_curve(tmp_path, noisy_demos):
     from PIL import Image
 
     assert Image.open(tmp_path / "curve.png").size[1] > 600  # two panels: scores, then the diagnostics
+
+
+@pytest.mark.parametrize("algorithm", ["ppo", "gail", "bcgail"])
+def test_train_help_lists_the_recipe_options(algorithm):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "mjdrive.cli", "train", algorithm, "--help"], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "--restart-back-off" in r.stdout and "{log,linear}" in r.stdout
+    assert ("--critic-epochs" in r.stdout) == (algorithm != "ppo")
+    bad = subprocess.run([sys.executable, "-m", "mjdrive.cli", "train", algorithm, "--out", "/tmp/x",
+                          "--value-head", "both"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "invalid choice: 'both'" in bad.stderr

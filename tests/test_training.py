@@ -202,18 +202,21 @@ def test_init_from_a_bc_checkpoint_starts_from_its_weights(tmp_path):
     r = _run(["train", "ppo", "--out", str(out), "--init", str(tmp_path / "bc" / "best.pt"), "--preset", "fast",
               "--actors", "2", "--timesteps-per-update", "100", "--minibatch-size", "100", "--epochs", "1",
               "--interactions", "100", "--lr", "0", "--value-head", "shared", "--no-learn-log-std",
-              "--log-std", "-2", "-3.2"])
+              "--log-std", "-2", "-3.2", "--target-encoding", "linear"])
     assert r.returncode == 0 and "initialised the policy from" in r.stdout, r.stderr
     after = torch.load(out / "last.pt", weights_only=False)["policy"]
     assert all(torch.equal(bc[k], after[k]) for k in bc)  # lr 0: the BC weights, untouched
     # PPO's own network (a separate value head, a learned log-std): the shared parts and the mean heads
     own = _run(["train", "ppo", "--out", str(tmp_path / "own"), "--init", str(tmp_path / "bc" / "best.pt"),
                 "--preset", "fast", "--actors", "2", "--timesteps-per-update", "100", "--minibatch-size", "100",
-                "--epochs", "1", "--interactions", "100", "--lr", "0"])
+                "--epochs", "1", "--interactions", "100", "--lr", "0", "--target-encoding", "linear"])
     assert own.returncode == 0 and "(new: log_std, value_fc.0.bias" in own.stdout, own.stderr
     after = torch.load(tmp_path / "own" / "last.pt", weights_only=False)["policy"]
     assert all(torch.equal(bc[k], after[k]) for k in bc if k.startswith("encoder") or k.startswith("fc.0"))
     assert torch.equal(bc["fc.2.weight"][:2], after["fc.2.weight"])
+    encoding = _run(["train", "ppo", "--out", str(tmp_path / "p3"), "--init", str(tmp_path / "bc" / "best.pt"),
+                     "--preset", "fast", "--actors", "2", "--timesteps-per-update", "100", "--interactions", "100"])
+    assert encoding.returncode == 2 and "add --target-encoding linear" in encoding.stderr, encoding.stderr
     wrong = _run(["train", "ppo", "--out", str(tmp_path / "p2"), "--init", str(tmp_path / "bc" / "best.pt"),
                   "--preset", "state"])
     assert wrong.returncode == 2 and "pick the matching --preset" in wrong.stderr
