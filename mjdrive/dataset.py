@@ -21,15 +21,29 @@ Layout of a dataset file (format "mjdrive-demos", version 2), N samples in E epi
            its steering noise, the label to imitate (noise injection as in DART, Laskey et al. 2017)
     /rewards (N,) float32  /poses (N, 3) float64 [x, y, heading] of the car when observed
     /episodes/start (E,) int64, /episodes/length (E,), /episodes/seed (E,), /episodes/paper_score (E,)
+    /checksums/observations/cameras (ceil(N / 8), 32) uint8: the sha256 of each stored JPEG entry
     attrs: format, format_version, task, town_spec, camera_config, expert_config (JSON),
            mjdrive_version, n_episodes, n_samples, infractions (JSON list per episode), complete,
-           fingerprint ("sha256:<hex>" of every array written, the episode table and the attrs
-           that define the data; `DemoDataset(path).fingerprint`)
+           checksums ("fletcher32+sha256"), fingerprint ("sha256:<hex>", `content_fingerprint`)
+
+Every chunk is verified when it is read: HDF5's fletcher32 filter is on every array (checked
+by HDF5 itself, for any reader), and JPEG entries, which HDF5 cannot filter (variable-length
+data lives outside the chunks), are checked against their sha256 in /checksums. A chunk that
+fails raises DatasetError naming the file and its samples. The fingerprint is a hash of what
+is read, computed on open and compared with the one stored at recording: the attrs, the
+episode table and every array but the images, and for the images the checksums each read of
+them is verified against. So a file that opens with its recorded fingerprint reads as recorded.
 
 The fingerprint identifies a dataset by its content, not its path: the same file under another
 path has the same fingerprint, a file re-recorded at the same path with other data another.
-Files written before it existed get one computed on open from their attrs, episode table,
-array shapes and first and last chunks ("legacy-sha256:<hex>", weaker but stable).
+
+Files recorded before checksums (no `checksums` attr) still load, unverified: a damaged chunk
+is found only if HDF5 cannot inflate it (zstd, gzip), a damaged JPEG entry only if it does not
+decode, and a damaged uncompressed array not at all; their fingerprint is the one stored at
+recording (a hash of what was written), not checked against the content. Files older still
+get one computed on open from their attrs, episode table, array shapes and first and last
+chunks ("legacy-sha256:<hex>", weaker but stable). Whatever the age, the attrs and the episode
+table are validated against the file on open, before anything is allocated from them.
 
 Samples are (observation, action) pairs: the observation the expert saw and the action it took.
 Files are written under `PATH.partial` and renamed when complete, so an interrupted recording
@@ -58,6 +72,17 @@ OBS_KEYS = ("cameras", "speed", "target", "command")
 CHUNK = 8
 CODECS = ("jpeg", "zstd", "gzip")  # gzip: version 1's layout, kept for tests of old files
 DEFAULT_QUALITY = 70
+CAMERAS = "observations/cameras"
+DIGESTS = "checksums/observations/cameras"  # sha256 of each JPEG entry
+CHECKSUMS = "fletcher32+sha256"  # attrs["checksums"] of a verified file
+# what each array holds per sample; any other array in a file is refused
+PER_SAMPLE = {"observations/speed": (1,), "observations/target": (2,), "observations/command": (6,),
+              "actions": (2,), "executed_actions": (2,), "rewards": (), "poses": (3,)}
+REQUIRED = ("observations/speed", "observations/target", "observations/command", "actions", "episodes/start",
+            "episodes/length")
+EPISODE_COLUMNS = ("start", "length", "seed", "paper_score")
+MAX_SIDE = 8192  # pixels: a frame side above it is a damaged header, not a camera
+FIX = "record it again with `mjdrive record` (or copy it again if it was transferred)"
 
 
 def default_codec(width: int, height: int) -> str:
@@ -90,6 +115,74 @@ def _hash_identity(h, attrs, episodes: dict) -> None:
         h.update(f"camera_codec={attrs['camera_codec']!s}".encode())
     for key in sorted(episodes):
         _hash_array(h, f"episodes/{key}", np.asarray(episodes[key], dtype=np.int64))
+
+
+def _plain(value):
+    """An attr as plain Python, hashed the same on every numpy and h5py version."""
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _whole(value, lo: int, hi: float = math.inf) -> bool:
+    """Whether an attr is a whole number (not a bool) from lo to hi."""
+    return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, np.integer)) and lo <= value <= hi
+
+
+def _hash_attrs(h, name: str, attrs, skip=()) -> None:
+    for key in sorted(k for k in attrs if k not in skip):
+        h.update(json.dumps([name, key, _plain(attrs[key])]).encode())
+
+
+def dataset_names(f) -> list[str]:
+    """Every array in the file, sorted."""
+    import h5py
+
+    names = []
+    f.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
+    return sorted(names)
+
+
+def _chunk_checksums(d, path) -> bytes:
+    """The fletcher32 checksum HDF5 stores at the end of each chunk of `d`, with the chunk's
+    place: what every read of the chunk is verified against. Read from the file's bytes, so
+    that hashing the images costs one 4-byte read a chunk, not decoding them."""
+    infos = []
+    try:
+        d.id.chunk_iter(infos.append)  # one pass (HDF5 >= 1.12.3)
+    except (AttributeError, NotImplementedError, RuntimeError):  # one index lookup a chunk
+        infos = [d.id.get_chunk_info(i) for i in range(d.id.get_num_chunks())]
+    parts = []
+    with open(path, "rb") as fh:
+        for info in sorted(infos, key=lambda i: i.chunk_offset):
+            fh.seek(info.byte_offset + info.size - 4)
+            parts.append(f"{info.chunk_offset}|{info.filter_mask}|".encode() + fh.read(4))
+    return b"".join(parts)
+
+
+def content_fingerprint(f, arrays: dict, path) -> str:
+    """"sha256:<hex>" of a verified file as it reads: every attr but the fingerprint, every
+    array's name, dtype, shape and attrs, the content of `arrays` (every array but the images,
+    as read) and, for the images, the checksums their reads are verified against (the sha256
+    of each JPEG entry is one of `arrays`; HDF5-filtered images give their chunks' fletcher32)."""
+    h = hashlib.sha256()
+    _hash_attrs(h, "/", f.attrs, skip=("fingerprint",))
+    for name in dataset_names(f):
+        d = f[name]
+        _hash_attrs(h, name, d.attrs)
+        if name in arrays:
+            _hash_array(h, name, arrays[name])
+        else:
+            h.update(f"{name}|{d.dtype.str}|{d.shape}".encode())
+            if d.dtype.kind != "O":  # JPEG entries: checked against their sha256 in `arrays`
+                h.update(_chunk_checksums(d, path))
+    return "sha256:" + h.hexdigest()
+
+
+def _digest(data: np.ndarray) -> np.ndarray:
+    return np.frombuffer(hashlib.sha256(data.tobytes()).digest(), dtype=np.uint8)
 
 
 # -- camera codecs ------------------------------------------------------------------------------
@@ -137,10 +230,11 @@ def _zstd():
 # -- recording ----------------------------------------------------------------------------------
 class DatasetWriter:
     """Writes a dataset file; `codec` is how camera images are stored ("jpeg" with `quality`, or
-    "zstd" lossless; "gzip" writes version 1's layout)."""
+    "zstd" lossless; "gzip" writes version 1's layout). `checksums=False` writes the layout of
+    the files recorded before checksums, kept for tests that such files still load."""
 
     def __init__(self, path, task: str, camera_config, town_spec, expert_config, cameras: bool = True,
-                 codec: str | None = None, quality: int = DEFAULT_QUALITY):
+                 codec: str | None = None, quality: int = DEFAULT_QUALITY, checksums: bool = True):
         import h5py
 
         codec = codec or default_codec(camera_config.width, camera_config.height)
@@ -158,25 +252,28 @@ class DatasetWriter:
             self.f.attrs["camera_codec"] = codec
         self.cameras = cameras
         self.codec, self.quality = codec, int(quality)
+        self.checksums = checksums and codec != "gzip"
         self._pending = None  # jpeg: frames of the chunk not yet full (chunks span episodes)
         self.n = 0
         self.episodes: list[dict] = []
         self._sets = {}
-        # hashed as written: hashing the finished file would mean reading it all back
-        self._hash = hashlib.sha256()
+        # files without checksums: hashed as written (reading the finished file back would cost
+        # decoding every image); with them, the fingerprint is the content's, taken on close
+        self._hash = None if self.checksums else hashlib.sha256()
 
     def _append(self, name, array, compress=False):
         array = np.asarray(array)
         if name not in self._sets:
-            kwargs = {}
+            kwargs = dict(fletcher32=True) if self.checksums else {}
             if compress and self.codec == "zstd":
-                kwargs = dict(compression=_zstd(), chunks=(CHUNK,) + array.shape[1:])
+                kwargs.update(compression=_zstd(), chunks=(CHUNK,) + array.shape[1:])
             elif compress:
-                kwargs = dict(compression="gzip", compression_opts=4, shuffle=False, chunks=(CHUNK,) + array.shape[1:])
+                kwargs.update(compression="gzip", compression_opts=4, shuffle=False, chunks=(CHUNK,) + array.shape[1:])
             self._sets[name] = self.f.create_dataset(name, shape=(0,) + array.shape[1:],
                                                      maxshape=(None,) + array.shape[1:],
                                                      dtype=array.dtype, **kwargs)
-        _hash_array(self._hash, name, array)
+        if self._hash is not None:
+            _hash_array(self._hash, name, array)
         ds = self._sets[name]
         ds.resize(ds.shape[0] + len(array), axis=0)
         ds[-len(array):] = array
@@ -184,14 +281,14 @@ class DatasetWriter:
     def _append_jpeg(self, frames, final: bool = False):
         import h5py
 
-        name = "observations/cameras"
+        name = CAMERAS
         frames = np.asarray(frames, dtype=np.uint8)
         if name not in self._sets:
             d = self.f.create_dataset(name, shape=(0,), maxshape=(None,), chunks=(64,),
                                       dtype=h5py.vlen_dtype(np.uint8))
             d.attrs.update(frame_shape=frames.shape[1:], samples_per_chunk=CHUNK, quality=self.quality)
             self._sets[name] = d
-        if len(frames):
+        if len(frames) and self._hash is not None:
             _hash_array(self._hash, name, frames)  # what the expert saw; the codec is in the attrs
         if self._pending is not None and len(self._pending):
             frames = np.concatenate([self._pending, frames])
@@ -201,6 +298,8 @@ class DatasetWriter:
         if chunks:
             d.resize(d.shape[0] + len(chunks), axis=0)
             d[-len(chunks):] = chunks
+            if self.checksums:  # HDF5 cannot filter variable-length data: a checksum of our own
+                self._append(DIGESTS, np.stack([_digest(c) for c in chunks]))
         self._pending = frames[full:]
 
     def add_episode(self, observations: dict, actions, rewards, poses, seed: int, infractions: list,
@@ -230,11 +329,17 @@ class DatasetWriter:
         table = {key: np.array([e[key] for e in self.episodes], dtype=np.int64)
                  for key in ("start", "length", "seed", "paper_score")}
         for key, column in table.items():
-            f.create_dataset(f"episodes/{key}", data=column)
-        _hash_identity(self._hash, f.attrs, table)
+            f.create_dataset(f"episodes/{key}", data=column, **(dict(fletcher32=True) if self.checksums else {}))
         f.attrs.update(n_episodes=len(self.episodes), n_samples=self.n,
-                       infractions=json.dumps([e["infractions"] for e in self.episodes]),
-                       fingerprint="sha256:" + self._hash.hexdigest(), complete=True)
+                       infractions=json.dumps([e["infractions"] for e in self.episodes]), complete=True)
+        if self.checksums:
+            f.attrs["checksums"] = CHECKSUMS
+            f.flush()  # the chunks' checksums are read from the file
+            arrays = {name: f[name][()] for name in dataset_names(f) if name != CAMERAS}
+            f.attrs["fingerprint"] = content_fingerprint(f, arrays, self.partial)
+        else:
+            _hash_identity(self._hash, f.attrs, table)
+            f.attrs["fingerprint"] = "sha256:" + self._hash.hexdigest()
         f.close()
         os.replace(self.partial, self.path)
 
@@ -254,10 +359,10 @@ def check_codec(codec: str | None, quality: int = DEFAULT_QUALITY) -> None:
 
 def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144), cameras: bool = True,
            steer_noise: float = 0.01, progress: bool = True, codec: str | None = None,
-           quality: int = DEFAULT_QUALITY) -> dict:
+           quality: int = DEFAULT_QUALITY, checksums: bool = True) -> dict:
     """Record `episodes` expert episodes of `task` (seeds seed, seed+1, ...) into `out`; camera
     images stored with `codec` ("jpeg" at `quality`, or "zstd", lossless; default
-    `default_codec(w, h)`)."""
+    `default_codec(w, h)`). `checksums=False`: the unverified layout of older files (for tests)."""
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise UsageError(f"episodes must be a whole number of at least 1, got {episodes!r}")
     if not (isinstance(steer_noise, (int, float)) and math.isfinite(steer_noise) and steer_noise >= 0):
@@ -275,7 +380,7 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
     config = ExpertConfig(steer_noise=steer_noise)
     t = env.task
     writer = DatasetWriter(out, task, t.cameras or CameraConfig(), t.network.spec, config, cameras,
-                           codec=codec, quality=quality)
+                           codec=codec, quality=quality, checksums=checksums)
     total_infractions = 0
     bar = tqdm(total=episodes, desc=f"record {task}", unit="episode", disable=not progress)
     try:
@@ -347,6 +452,16 @@ def recode(src, dst, codec: str | None = None, quality: int = DEFAULT_QUALITY) -
     return {"path": str(dst), "samples": writer.n, "size_mb": round(Path(dst).stat().st_size / 1e6, 1)}
 
 
+def check_task(ds, task: str, allow_other: bool = False) -> None:
+    """Refuse demonstrations of another task than the one a run trains on: long-route
+    demonstrations given to a short-route run were taken silently, and the policy then imitated
+    a drive it never makes. `allow_other`: learning `task` from them is meant."""
+    if ds.task != task and not allow_other:
+        raise DatasetError(f"{ds.path} holds demonstrations of {ds.task}, but the run trains on {task}: record "
+                           f"demonstrations of {task} (mjdrive record --task {task}) and pass those, or pass "
+                           f"--allow-other-task (allow_other=True) if learning {task} from {ds.task} is meant")
+
+
 # -- loading ------------------------------------------------------------------------------------
 class DemoDataset:
     """A recorded dataset, checked on open. `camera_config` (if given) must match the file's."""
@@ -364,17 +479,35 @@ class DemoDataset:
         except OSError as exc:
             raise DatasetError(f"{self.path} is truncated or not an HDF5 file ({exc}); "
                                f"record it again with `mjdrive record`") from exc
+        try:
+            self._check(camera_config)
+        except BaseException as exc:
+            # closed, or HDF5 would hand this open file, its cached metadata included, to the
+            # next open of the same path
+            self.f.close()
+            if isinstance(exc, (KeyError, OSError, RuntimeError)):  # h5py: damaged structure
+                raise DatasetError(f"{self.path} is damaged ({exc}); {FIX}") from exc
+            raise
+
+    def _check(self, camera_config) -> None:
+        """Everything `__init__` promises: the attrs, the arrays and the episode table checked
+        against the file, every array but the images read (and verified), the fingerprint."""
         a = self.f.attrs
         if a.get("format") != FORMAT:
             raise DatasetError(f"{self.path} is not an mjdrive demonstration file (format={a.get('format')!r})")
-        if int(a.get("format_version", -1)) not in READABLE_VERSIONS:
+        version = a.get("format_version")
+        if not isinstance(version, (int, np.integer)) or int(version) not in READABLE_VERSIONS:
             raise DatasetError(f"{self.path} has format version {a.get('format_version')}, this mjdrive "
                                f"{mjdrive.__version__} reads versions {', '.join(map(str, READABLE_VERSIONS))}; "
                                f"upgrade mjdrive (pip install -U mjdrive) or record the dataset again")
         if not a.get("complete", False):
             raise DatasetError(f"{self.path} was not finished (recording interrupted); record it again")
-        self.task = str(a["task"])
-        self.camera_config = json.loads(a["camera_config"])
+        self.task = a.get("task")
+        if not isinstance(self.task, str) or not self.task:
+            raise self._bad("attribute task", f"is {self.task!r}, not a task name")
+        self.camera_config = self._json_attr("camera_config", (dict, type(None)))
+        for key in ("town_spec", "expert_config"):
+            self._json_attr(key, dict)
         if camera_config is not None:
             asked = camera_config.to_dict()
             have = self.camera_config
@@ -382,7 +515,6 @@ class DemoDataset:
             if have is None or norm(asked) != norm(have):
                 raise DatasetError(f"{self.path} was recorded with cameras {have}, but {asked} was asked for; "
                                    f"record a dataset with that camera config or load without one")
-        self.n_samples = int(a["n_samples"])
         self.camera_codec = str(a.get("camera_codec", "gzip"))
         if self.camera_codec not in CODECS:
             raise DatasetError(f"{self.path} stores camera images as {self.camera_codec!r}, which this mjdrive "
@@ -397,23 +529,169 @@ class DemoDataset:
         self._chunks: dict[int, np.ndarray] = {}
         self._scratch = None  # a reused buffer for HDF5 chunk reads (fresh arrays cost page faults)
         self._layout: dict = {}  # facts of the file read once: h5py group and attr lookups cost ~0.3 ms
-        self._small: dict[str, np.ndarray] = {}  # the non-image arrays, read whole on first use
+        self._small: dict[str, np.ndarray] = {}  # every array but the images, read whole on open
         self._dsets: dict = {}  # h5py lookups by name cost ~1 ms each: done once
-        self.episode_start = self.f["episodes/start"][:]
-        self.episode_length = self.f["episodes/length"][:]
+        self.checksums = a.get("checksums") == CHECKSUMS
+        # everything a read would allocate from is checked against the file before it is read
+        self.n_samples = self._check_arrays()
+        self.episode_start, self.episode_length = self._episode_table()
+        self._small = {name: self._read(name, 0, self.f[name].shape[0])  # verified as read
+                       for name in dataset_names(self.f) if name != CAMERAS}
+        if "cameras" in self.f["observations"]:
+            self._read(CAMERAS, self.n_samples - 1, self.n_samples)  # a truncated file fails here
+        self.infractions = self._json_attr("infractions", list)
+        if len(self.infractions) != self.n_episodes:
+            raise self._bad("attribute infractions", f"lists {len(self.infractions)} episodes, the episode table "
+                                                     f"{self.n_episodes}")
+        self.fingerprint = self._verified_fingerprint() if self.checksums else (
+            str(a["fingerprint"]) if "fingerprint" in a else self._legacy_fingerprint())
+
+    # -- checks on open: every field a read allocates from, against the file --------------------
+    def _bad(self, field: str, problem: str) -> DatasetError:
+        return DatasetError(f"{self.path} is damaged: {field} {problem}; {FIX}")
+
+    def _json_attr(self, key: str, kinds):
+        """Attr `key` parsed as JSON, which must be one of `kinds` (types)."""
         try:
-            lengths = {k: self.f[f"observations/{k}"].shape[0] for k in self.f["observations"]}
-            lengths["actions"] = self.f["actions"].shape[0]
-            if self.jpeg:  # one entry per chunk of samples
-                lengths["cameras"] = min(self.n_samples, lengths["cameras"] * self._per_chunk)
-            if set(lengths.values()) != {self.n_samples}:
-                raise DatasetError(f"{self.path} is inconsistent: dataset lengths {lengths} != {self.n_samples}")
-            if "cameras" in self.f["observations"]:
-                self._read("observations/cameras", self.n_samples - 1, self.n_samples)  # a truncated file fails here
-        except (KeyError, OSError) as exc:
-            raise DatasetError(f"{self.path} is damaged ({exc}); record it again") from exc
-        self.infractions = json.loads(a["infractions"])
-        self.fingerprint = str(a["fingerprint"]) if "fingerprint" in a else self._legacy_fingerprint()
+            value = json.loads(self.f.attrs[key])
+        except KeyError:
+            raise self._bad(f"attribute {key}", "is missing") from None
+        except (TypeError, ValueError) as exc:  # JSONDecodeError is a ValueError
+            raise self._bad(f"attribute {key}", f"is not JSON ({exc})") from None
+        if not isinstance(value, kinds):
+            wanted = " or ".join("null" if k is type(None) else k.__name__ for k in kinds)
+            raise self._bad(f"attribute {key}", f"is a JSON {type(value).__name__}, not {wanted}")
+        return value
+
+    def _count_attr(self, key: str) -> int:
+        value = self.f.attrs.get(key)
+        if not _whole(value, 1):
+            raise self._bad(f"attribute {key}", f"is {_plain(value)!r}, not a whole number >= 1")
+        return int(value)
+
+    def _stored(self, name: str):
+        """Dataset `name`, refused when its declared size is more than the file stores for it
+        (an uncompressed array stores at least its bytes): what bounds everything read from it."""
+        d = self.f[name]
+        declared = d.size * d.dtype.itemsize
+        if d.dtype.kind != "O" and d.compression is None and d.id.get_storage_size() < declared:
+            raise self._bad(f"/{name}", f"declares shape {d.shape} ({declared} bytes) but the file stores "
+                                        f"{d.id.get_storage_size()} bytes of it")
+        return d
+
+    def _check_arrays(self) -> int:
+        """The number of samples, after checking every array's shape against it and the images'
+        against the camera config."""
+        n = self._count_attr("n_samples")
+        names = dataset_names(self.f)
+        known = {*PER_SAMPLE, CAMERAS, DIGESTS, *(f"episodes/{k}" for k in EPISODE_COLUMNS)}
+        for name in names:
+            if name not in known:
+                raise self._bad(f"/{name}", "is not an array mjdrive writes")
+        for name in REQUIRED:
+            if name not in names:
+                raise self._bad(f"/{name}", "is missing")
+        for name in (x for x in PER_SAMPLE if x in names):
+            d = self._stored(name)
+            if d.shape != (n, *PER_SAMPLE[name]):
+                raise self._bad(f"/{name}", f"has shape {d.shape}, not {(n, *PER_SAMPLE[name])} (attribute n_samples "
+                                            f"is {n})")
+        if self.checksums and self.jpeg != (DIGESTS in names):
+            raise self._bad(f"/{DIGESTS}", "is missing" if self.jpeg else "is there without JPEG images")
+        self._check_cameras(n)
+        return n
+
+    def _check_cameras(self, n: int) -> None:
+        cams = self.camera_config
+        if ("cameras" in self.f["observations"]) != (cams is not None):
+            images = "holds" if cams is None else "has no"
+            raise self._bad("attribute camera_config", f"is {cams} but the file {images} camera images")
+        if cams is None:
+            return
+        side = {k: cams.get(k) for k in ("width", "height")}
+        for k, v in side.items():
+            if not _whole(v, 8, MAX_SIDE):
+                raise self._bad(f"attribute camera_config {k}", f"is {v!r}, not a whole number of pixels from 8 to "
+                                                                f"{MAX_SIDE}")
+        frame = (3, side["height"], side["width"], 3)
+        d = self.f[CAMERAS]
+        if not self.jpeg:  # a chunk is what a read decodes at once
+            if d.shape != (n, *frame) or d.dtype != np.uint8 or not d.chunks or not 1 <= d.chunks[0] <= 1024:
+                raise self._bad(f"/{CAMERAS}", f"holds {d.dtype} {d.shape} in chunks of {d.chunks}, not uint8 "
+                                               f"{(n, *frame)} (n_samples, camera_config) in chunks of 1 to 1024")
+            return
+        shape = np.asarray(d.attrs.get("frame_shape"))
+        if shape.shape != (4,) or shape.dtype.kind not in "iu" or tuple(int(x) for x in shape) != frame:
+            raise self._bad(f"/{CAMERAS} attribute frame_shape", f"is {shape.tolist()}, not {list(frame)} "
+                                                                 f"(camera_config {side['width']}x{side['height']})")
+        per = d.attrs.get("samples_per_chunk")
+        if not _whole(per, 1, 1024):
+            raise self._bad(f"/{CAMERAS} attribute samples_per_chunk", f"is {_plain(per)!r}, not a whole number "
+                                                                       f"from 1 to 1024")
+        entries = -(-n // int(per))
+        if d.shape != (entries,):
+            raise self._bad(f"/{CAMERAS}", f"holds {d.shape[0]} entries, not {entries} ({n} samples, {per} an entry)")
+        if self.checksums and self.f[DIGESTS].shape != (entries, 32):
+            raise self._bad(f"/{DIGESTS}", f"has shape {self.f[DIGESTS].shape}, not {(entries, 32)}")
+
+    def _episode_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """(start, length) of every episode, checked to tile the samples: episodes are stored one
+        after another, each at least one sample long."""
+        n, count = self.n_samples, self._count_attr("n_episodes")
+        for key in (k for k in EPISODE_COLUMNS if f"episodes/{k}" in self.f):
+            d = self._stored(f"episodes/{key}")
+            if d.shape != (count,) or d.dtype.kind not in "iu":
+                raise self._bad(f"/episodes/{key}", f"holds {d.dtype} {d.shape}, not {count} whole numbers (attribute "
+                                                    f"n_episodes)")
+        if count > n:
+            raise self._bad("attribute n_episodes", f"is {count}, more than the {n} samples (attribute n_samples)")
+        start = self._read("episodes/start", 0, count).astype(np.int64)
+        length = self._read("episodes/length", 0, count).astype(np.int64)
+        wrong = np.flatnonzero((length < 1) | (length > n))
+        if len(wrong):
+            e = wrong[0]
+            raise self._bad(f"/episodes/length[{e}]", f"is {length[e]}, not from 1 to the {n} samples the file holds")
+        begins = np.r_[0, np.cumsum(length)[:-1]]  # at most n * n: no overflow below 3e9 samples
+        wrong = np.flatnonzero(start != begins)
+        if len(wrong):
+            e = wrong[0]
+            raise self._bad(f"/episodes/start[{e}]", f"is {start[e]}, not {begins[e]} (episodes are stored one after "
+                                                     f"another from sample 0)")
+        if start[-1] + length[-1] != n:
+            raise self._bad("/episodes/length", f"adds up to {start[-1] + length[-1]} samples, the file holds {n} "
+                                                f"(attribute n_samples)")
+        return start, length
+
+    def _verified_fingerprint(self) -> str:
+        """The content's fingerprint, which must be the one stored at recording; when it is not,
+        the chunk whose checksum changed is named if there is one."""
+        computed = content_fingerprint(self.f, self._small, self.path)
+        stored = self.f.attrs.get("fingerprint")
+        if stored is not None and str(stored) != computed:
+            self.verify()
+            raise DatasetError(f"{self.path} has changed since it was recorded: its content hashes to {computed}, "
+                               f"not to its recorded fingerprint {stored}; {FIX}")
+        return computed
+
+    def verify(self) -> None:
+        """Read every stored image chunk against its checksum (JPEG entries are not decoded):
+        DatasetError naming the first damaged samples. The other arrays are verified on open.
+        A file without checksums gets only what HDF5's filters catch."""
+        if "cameras" not in self.f["observations"]:
+            return
+        for c in range(-(-self.n_samples // self.camera_chunk)):
+            if not self.jpeg:
+                self._read_chunk(c)
+                continue
+            try:
+                self._entry(c)
+            except (OSError, ValueError) as exc:
+                raise self._damaged(*self._chunk_rows(c), exc) from None
+
+    def _chunk_rows(self, c: int) -> tuple[int, int]:
+        """The samples lo..hi-1 that stored image chunk c holds."""
+        per = self.camera_chunk
+        return c * per, min(self.n_samples, (c + 1) * per)
 
     @property
     def jpeg(self) -> bool:
@@ -455,22 +733,29 @@ class DemoDataset:
                                 jpeg=self.jpeg, frame_shape=self.frame_shape, keys=self.keys())
         return self._layout["chunk"]
 
-    def _damaged(self, lo: int, hi: int, exc) -> DatasetError:
-        return DatasetError(f"{self.path} is damaged: samples {lo}..{hi - 1} of /observations/cameras cannot be "
-                            f"read ({exc}); record it again with `mjdrive record` (or copy it again if it was "
-                            f"transferred)")
+    def _damaged(self, lo: int, hi: int, exc, name: str = CAMERAS) -> DatasetError:
+        rows = "episodes" if name.startswith("episodes/") else "entries" if name == DIGESTS else "samples"
+        return self._bad(f"{rows} {lo}..{hi - 1} of /{name}", f"cannot be read ({exc})")
+
+    def _entry(self, c: int) -> np.ndarray:
+        """JPEG entry c's bytes, checked against their sha256 when the file has checksums."""
+        data = self._dset(CAMERAS)[c]
+        digests = self._small.get(DIGESTS)
+        if digests is not None and not np.array_equal(_digest(data), digests[c]):
+            raise ValueError("its sha256 is not the one recorded")
+        return data
 
     def _read_chunk(self, c: int, into=None) -> np.ndarray:
         """Chunk c's frames decoded (written to `into` when given). Whole chunks only: HDF5
         decodes a whole chunk for any part of it read, and its chunk cache (1 MiB in HDF5 1.14,
         8 MiB in 2.0) is no help over a 2.4 GB dataset, so the per-block reads this replaced
         decoded most chunks twice when episode starts fell off the chunk grid."""
-        d = self._dset("observations/cameras")
+        d = self._dset(CAMERAS)
         per = self.camera_chunk
-        lo, hi = c * per, min(self.n_samples, (c + 1) * per)
+        lo, hi = self._chunk_rows(c)
         try:
             if self._layout["jpeg"]:
-                frames = decode_chunk(d[c], self._layout["frame_shape"])
+                frames = decode_chunk(self._entry(c), self._layout["frame_shape"])
                 if len(frames) != hi - lo:
                     raise ValueError(f"chunk {c} holds {len(frames)} samples, not {hi - lo}")
                 if into is not None:
@@ -539,9 +824,7 @@ class DemoDataset:
             except OSError as exc:
                 lo, hi, error = max(a, c), min(b, c + step), exc
                 break
-        raise DatasetError(f"{self.path} is damaged: samples {lo}..{hi - 1} of /{name} cannot be read "
-                           f"({error}); record it again with `mjdrive record` (or copy it again if it "
-                           f"was transferred)") from None
+        raise self._damaged(lo, hi, error, name) from None
 
     @property
     def n_episodes(self) -> int:

@@ -18,6 +18,7 @@ HELP = {
     "gail": "GAIL: PPO on the reward of a Wasserstein critic trained against the demonstrations",
     "bcgail": "BC-GAIL: GAIL with an alpha-weighted behaviour-cloning term, alpha decaying per update",
 }
+IMITATORS = ("gail", "bcgail")  # the learners that read demonstrations
 
 
 def _configs() -> dict:
@@ -40,6 +41,18 @@ def _choices() -> dict:
             "restart_after_completion": COMPLETION_RESTARTS}
 
 
+def check_demonstrations(config, allow_other_task: bool) -> None:
+    """The dataset opened (and so verified) and its task compared with the run's, before the
+    first actor starts."""
+    from mjdrive.dataset import DemoDataset, check_task
+
+    ds = DemoDataset(config.dataset)
+    try:
+        check_task(ds, config.task, allow_other_task)
+    finally:
+        ds.close()
+
+
 def cmd_train_rl(args) -> int:
     from mjdrive.agents.learner import train
 
@@ -47,6 +60,8 @@ def cmd_train_rl(args) -> int:
     config = config_from_args(cls, args)
     config.resolved()  # every number checked before the first actor starts
     atomic.check_output_dir(config.out)
+    if args.algorithm in IMITATORS:
+        check_demonstrations(config, args.allow_other_task)
     summary = train(config)
     out = Path(config.out)
     promised = [out / "last.pt", out / "log.jsonl"]
@@ -62,4 +77,7 @@ def add_rl_parsers(algo) -> None:
     for name, cls in _configs().items():
         p = algo.add_parser(name, help=HELP[name], description=HELP[name] + ". Defaults: the paper's Table I.")
         add_config_arguments(p, cls, choices=_choices())
+        if name in IMITATORS:
+            p.add_argument("--allow-other-task", action="store_true",
+                           help="learn --task from demonstrations recorded on another task (refused without it)")
         p.set_defaults(func=cmd_train_rl, algorithm=name)

@@ -34,11 +34,17 @@ def test_fingerprint_follows_content_not_path(one_episode, tmp_path, monkeypatch
 
 def test_files_without_a_fingerprint_get_a_stable_one(one_episode, tmp_path):
     old = tmp_path / "old.h5"
-    shutil.copy(one_episode, old)
+    record("short_route", 1, old, seed=0, camera_size=SIZE, progress=False, checksums=False)
     with h5py.File(old, "a") as f:
         del f.attrs["fingerprint"]
     a, b = DemoDataset(old).fingerprint, DemoDataset(old).fingerprint
     assert a == b and a.startswith("legacy-sha256:")
+    # a verified file's fingerprint is its content's: without the stored one it is the same
+    new = tmp_path / "new.h5"
+    shutil.copy(one_episode, new)
+    with h5py.File(new, "a") as f:
+        del f.attrs["fingerprint"]
+    assert DemoDataset(new).fingerprint == DemoDataset(one_episode).fingerprint
 
 
 def test_a_bad_compressed_chunk_names_file_samples_and_fix(tmp_path):
