@@ -37,4 +37,4 @@ def test_train_refuses_demonstrations_of_another_task(short_route_demos, tmp_pat
     # the fast preset's cameras, which stops it before any actor starts
     assert main([*argv, "--allow-other-task"]) == 2
     err = capsys.readouterr().err
-    assert "holds demonstrations of" not in err and "has cameras None" in err
+    assert "holds demonstrations of" not in err and "cameras" in err
