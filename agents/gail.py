@@ -41,6 +41,14 @@ class GAILConfig(PPOConfig):
     """Adam learning rate of the critic (the authors' code)."""
     critic_betas: tuple[float, float] = (0.9, 0.99)
     """Adam betas of the critic (the authors' code)."""
+    lr: float = 1e-4
+    """Adam learning rate of the policy (Table I)."""
+    epochs: int = 4
+    """PPO epochs over each rollout (Table I)."""
+    minibatch_size: int = 0
+    """Samples per gradient step; 0: Table I's 300 (short) / 900 (long)."""
+    clip: float = 0.1
+    """Clipping range of the probability ratio (Table I)."""
     log_std: tuple[float, float] = (-2.0, -3.2)
     """Fixed log-std of the Gaussian policy: steer, throttle (the paper)."""
     learn_log_std: bool = False

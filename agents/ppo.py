@@ -23,7 +23,7 @@ ADVANTAGE_NORMS = ("rollout", "minibatch")
 COMPLETION_RESTARTS = ("start", "random")
 # PPO's and the tasks' settings of the first version here (agents/gail.py's FIRST_VERSION adds the
 # critic's): `PPOConfig(**FIRST_VERSION_PPO)` trains as that version did.
-FIRST_VERSION_PPO = dict(adam_eps=1e-5, adam_betas=(0.9, 0.999), value_clip=0.0, advantage_norm="minibatch",
+FIRST_VERSION_PPO = dict(lr=1e-4, epochs=4, minibatch_size=0, clip=0.1, log_std=(-2.0, -3.2), adam_eps=1e-5, adam_betas=(0.9, 0.999), value_clip=0.0, advantage_norm="minibatch",
                          target_encoding="linear", restart_back_off=0.0, restart_after_completion="random",
                          learn_log_std=False, value_head="shared")
 PRESETS = {
@@ -55,24 +55,26 @@ class PPOConfig:
     """Torch device of the learner: cpu or cuda (the actors always run on the CPU)."""
     init: str = ""
     """A policy checkpoint (e.g. runs/bc/best.pt) to start from; empty: from scratch (the paper)."""
-    lr: float = 1e-4
-    """Adam learning rate of the policy (Table I)."""
+    lr: float = 3e-4
+    """Adam learning rate of the policy. PPO alone: 3e-4 (SB3's default; measured here: with Table I's 1e-4, 4
+    epochs of 300 and clip 0.1 PPO on the dense reward sat at the left turn, 52 / 80); GAIL and BC-GAIL: Table I's 1e-4."""
     adam_eps: float = 1e-8
     """Adam epsilon of the policy (the authors' code, gail-carla 1e4a437; the first version here: CleanRL's 1e-5)."""
     adam_betas: tuple[float, float] = (0.9, 0.99)
     """Adam betas of the policy (the authors' code; the first version here: torch's 0.9, 0.999)."""
-    epochs: int = 4
-    """PPO epochs over each rollout (Table I)."""
+    epochs: int = 10
+    """PPO epochs over each rollout. PPO alone: 10 (SB3); GAIL and BC-GAIL: Table I's 4."""
     timesteps_per_update: int = 0
     """Environment steps per update over all actors; 0: Table I's 2,400 (short) / 7,200 (long)."""
-    minibatch_size: int = 0
-    """Samples per gradient step; 0: Table I's 300 (short) / 900 (long)."""
+    minibatch_size: int = 64
+    """Samples per gradient step; 0: Table I's 300 (short) / 900 (long). PPO alone: 64 (SB3); GAIL and BC-GAIL: 0."""
     gamma: float = 0.99
     """Discount factor (Table I)."""
     gae_lambda: float = 0.95
     """GAE lambda (Table I)."""
-    clip: float = 0.1
-    """Clipping range of the probability ratio (Table I)."""
+    clip: float = 0.2
+    """Clipping range of the probability ratio. PPO alone: 0.2 (SB3); GAIL and BC-GAIL: Table I's 0.1. With a
+    fixed small std the clip bounds how far the mean moves per update (~clip x std)."""
     value_clip: float = 0.1
     """Clipping range of the value around its rollout estimate (the authors' code: 0.1; 0: unclipped, the
     first version here)."""
@@ -89,9 +91,10 @@ class PPOConfig:
     """Divide rewards by a running std of the discounted return."""
     hidden: int = 512
     """Width of the policy's hidden FC layer (the paper's network)."""
-    log_std: tuple[float, float] = (-1.0, -2.0)
-    """Initial log-std of the Gaussian policy: steer, throttle. PPO alone learns it from here (measured here:
-    with the paper's fixed -2.0, -3.2 PPO on the dense reward never passed 53 / 80 in 400,800 interactions)."""
+    log_std: tuple[float, float] = (0.0, 0.0)
+    """Initial log-std of the Gaussian policy: steer, throttle. PPO alone learns it from here (SB3's 0; measured
+    here: with the paper's fixed -2.0, -3.2 PPO on the dense reward never passed 53 / 80 in 400,800 interactions,
+    and a learned one from -1, -2 sat at 52 / 80)."""
     learn_log_std: bool = True
     """Learn the log-std by gradient (PPO alone); GAIL and BC-GAIL keep the paper's fixed one."""
     value_head: str = "separate"

@@ -98,6 +98,7 @@ def test_the_critic_gets_the_executed_actions_and_bc_the_labels(noisy_demos, tmp
     shutil.copy(noisy_demos, old)
     with h5py.File(old, "a") as f:
         del f["executed_actions"]
+        f.attrs.pop("checksums", None)  # as an old recording: no content checks to fail on the removal
     with pytest.raises(UsageError, match="--critic-actions labels"):
         ExpertData(old, None, need_executed=True)
 

@@ -34,9 +34,9 @@ def test_ppo_alone_learns_the_short_route_from_its_dense_reward(tmp_path):
     Table I (SB3-like: lr 3e-4, 10 epochs, minibatch 64). Measured
     here: the deterministic evaluation climbs from 3 to ~30 / 80 by 40k interactions and holds
     there to 60k; it does not reach 80 / 80 within 50k (see the README)."""
-    config = PPOConfig(out=str(tmp_path), preset="state", actors=4, interactions=PPO_BUDGET, hidden=64, lr=3e-4,
-                       epochs=10, timesteps_per_update=2048, minibatch_size=64, log_std=(-1.0, -2.0),
-                       **FIRST_VERSION_PPO)
+    config = PPOConfig(**{**FIRST_VERSION_PPO, **dict(
+        out=str(tmp_path), preset="state", actors=4, interactions=PPO_BUDGET, hidden=64, lr=3e-4, epochs=10,
+        timesteps_per_update=2048, minibatch_size=64, log_std=(-1.0, -2.0))})
     train(config, progress=False)
     scores = [e["eval_score"] for e in _log(tmp_path)]
     assert scores[0] <= 5 and max(scores) >= PPO_TARGET, scores
