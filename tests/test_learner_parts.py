@@ -102,8 +102,10 @@ def test_table_one_defaults_and_per_route_values():
             s.timesteps_per_update, s.log_std) == (1e-4, 4, 300, 0.99, 0.95, 0.1, 0.5, 0.0, 2400, (-2.0, -3.2))
     assert not s.learn_log_std and s.value_head == "shared"  # the paper's network
     assert PPOConfig().learn_log_std and PPOConfig().value_head == "separate"  # PPO alone: what it needs
-    long = PPOConfig(task="long_route").resolved()
+    long = GAILConfig(task="long_route", dataset="x").resolved()
     assert (long.minibatch_size, long.timesteps_per_update) == (900, 7200)
+    ppo = PPOConfig(task="long_route").resolved()  # PPO alone: SB3's minibatches, Table I's rollout length
+    assert (ppo.lr, ppo.epochs, ppo.minibatch_size, ppo.clip, ppo.timesteps_per_update) == (3e-4, 10, 64, 0.2, 7200)
     with pytest.raises(ValueError, match="multiple of actors"):
         PPOConfig(actors=7).resolved()
     with pytest.raises(ValueError, match="needs --dataset"):

@@ -10,7 +10,7 @@ import pytest
 from mjdrive.agents.bcgail import BCGAILConfig
 from mjdrive.agents.gail import FIRST_VERSION, FIRST_VERSION_ALPHA, GAILConfig
 from mjdrive.agents.learner import train
-from mjdrive.agents.ppo import FIRST_VERSION_PPO, PPOConfig
+from mjdrive.agents.ppo import PPOConfig
 
 
 def _log(out):
@@ -27,19 +27,37 @@ def fast_demos(tmp_path_factory):
     return path
 
 
+@pytest.fixture(scope="module")
+def state_demos(tmp_path_factory):
+    """Ten state-only demonstrations with steering noise 0.2 executed (the state rung's data)."""
+    from mjdrive.dataset import record
+
+    path = tmp_path_factory.mktemp("demos") / "short_state.h5"
+    record("short_route", 10, path, cameras=False, steer_noise=0.2, progress=False)
+    return path
+
+
 @pytest.mark.slow
-def test_ppo_alone_learns_the_short_route_from_its_dense_reward(tmp_path):
-    """State only, on the task's reward (points crossed), with the first version's network and PPO
-    details (`FIRST_VERSION_PPO`), a wider fixed steering std and more gradient steps per sample than
-    Table I (SB3-like: lr 3e-4, 10 epochs, minibatch 64). Measured
-    here: the deterministic evaluation climbs from 3 to ~30 / 80 by 40k interactions and holds
-    there to 60k; it does not reach 80 / 80 within 50k (see the README)."""
-    config = PPOConfig(**{**FIRST_VERSION_PPO, **dict(
-        out=str(tmp_path), preset="state", actors=4, interactions=PPO_BUDGET, hidden=64, lr=3e-4, epochs=10,
-        timesteps_per_update=2048, minibatch_size=64, log_std=(-1.0, -2.0))})
+def test_state_bcgail_with_the_authors_recipe_drives_the_short_route(tmp_path, state_demos):
+    """The cheap rung of the authors' recipe (docs/reproduction/ablation.md): BC-GAIL, state preset,
+    2 actors, every default (critic epochs with warm-up, tanh critic, alpha 0.125 constant). Measured
+    here: the deterministic evaluation first drove 80 / 80 at STATE_BCGAIL_FIRST[seed] interactions."""
+    config = BCGAILConfig(out=str(tmp_path), dataset=str(state_demos), preset="state", actors=2, seed=0,
+                          interactions=STATE_BCGAIL_BUDGET, eval_stochastic=False)
     train(config, progress=False)
-    scores = [e["eval_score"] for e in _log(tmp_path)]
-    assert scores[0] <= 5 and max(scores) >= PPO_TARGET, scores
+    log = _log(tmp_path)
+    assert max(e["eval_score"] for e in log) == 80, [e["eval_score"] for e in log]
+    assert log[-1]["critic_accuracy"] < log[5]["critic_accuracy"]  # the policy grew harder to tell apart
+
+
+@pytest.mark.slow
+def test_state_ppo_alone_drives_the_short_route(tmp_path):
+    """PPO alone on the dense reward with its defaults (SB3's settings, a log-std learned from 0),
+    state preset, 2 actors. Measured here: first 80 / 80 at STATE_PPO_FIRST[seed] interactions."""
+    config = PPOConfig(out=str(tmp_path), preset="state", actors=2, seed=0, interactions=STATE_PPO_BUDGET,
+                       eval_stochastic=False)
+    train(config, progress=False)
+    assert max(e["eval_score"] for e in _log(tmp_path)) == 80
 
 
 @pytest.mark.slow
@@ -75,6 +93,10 @@ def test_gail_from_scratch_critic_learns_to_tell_the_expert_from_the_policy(tmp_
     assert log[-1]["d_expert"] > log[-1]["d_policy"], log[-1]
 
 
-PPO_BUDGET, PPO_TARGET = 50_000, 20
+# first 80 / 80 of the deterministic evaluation, seeds 0, 1, 2 (docs/reproduction/ablation.md)
+STATE_BCGAIL_FIRST = (100_800, None, None)
+STATE_PPO_FIRST = (69_600, None, None)
+STATE_BCGAIL_BUDGET = 110_400
+STATE_PPO_BUDGET = 72_000
 BCGAIL_BUDGET = 24_000
 GAIL_BUDGET = 12_000
