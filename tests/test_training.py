@@ -107,7 +107,7 @@ def test_changed_settings_on_resume_are_refused_with_the_difference_named(tmp_pa
     base = ["train", "ppo", "--out", str(out), "--interactions", "200", *TINY]
     assert _run(base).returncode == 0
     r = _run(base + ["--lr", "0.5"])
-    assert r.returncode != 0 and "lr: 0.0001 in the checkpoint, 0.5 now" in r.stderr
+    assert r.returncode != 0 and "lr: 0.0003 in the checkpoint, 0.5 now" in r.stderr
     more = _run(base[:5] + ["400"] + base[6:])  # a bigger budget is a resumption
     assert more.returncode == 0 and "resuming from" in more.stdout
 

@@ -1,0 +1,79 @@
+"""Why a state-preset policy fails the short route's turn: its speed and controls on the way in,
+the expert's beside it, and what its critic says about speed and throttle on expert states.
+
+    python docs/reproduction/probe_policy.py RUN/last.pt --dataset data/short_state.h5
+
+Prints the deterministic policy's and the clean expert's speed, steer, throttle and target at
+every third dense point from 38 to 56 (the left turn is at ~41-55), then (GAIL / BC-GAIL runs) the
+critic's mean D and reward on expert states with the speed set to 0..12 m/s and with the throttle
+set to 0..0.8.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+import mjdrive.tasks
+from mjdrive.agents.checkpoint import CheckpointAgent
+from mjdrive.expert import Expert, ExpertConfig
+
+
+def drive(env, act, label):
+    ts, rows = env.reset(), []
+    while not ts.last():
+        o = ts.observation
+        a = act(o)
+        rows.append((env.task.tracker.crossed, float(o["speed"][0]), float(a[0]), float(a[1]), *o["target"]))
+        ts = env.step(a)
+    print(f"{label}: {env.task.status}, {env.task.tracker.crossed} points")
+    for k, r in enumerate(rows):
+        if 38 <= r[0] <= 56 and k % 3 == 0:
+            print("  point %d  speed %.2f m/s  steer %.2f  throttle %.2f  target (%.1f, %.1f)" % r)
+
+
+def probe_critic(checkpoint: dict, dataset: str):
+    from mjdrive.agents.gail import GAILConfig
+    from mjdrive.agents.learner import make_critic
+    from mjdrive.dataset import DemoDataset
+
+    cfg = GAILConfig(**{k: v for k, v in checkpoint["config"].items() if k != "algorithm"
+                        and k in GAILConfig.__dataclass_fields__})
+    critic = make_critic(cfg, None, None)
+    critic.load_state_dict(checkpoint["critic"])
+    ds = DemoDataset(dataset)
+    obs, act = ds.get(np.arange(ds.n_samples), "executed_actions")
+    cruising = np.flatnonzero(obs["speed"][:, 0] > 4.0)[:200]
+    base = {k: v[cruising] for k, v in obs.items()}
+    for v in (0, 2, 4, 5, 6, 8, 10, 12):
+        o = {k: x.copy() for k, x in base.items()}
+        o["speed"][:] = v
+        print(f"  speed {v:>2} m/s: D {critic.scores(o, act[cruising]).mean():.3f}, "
+              f"reward {critic.rewards(o, act[cruising]).mean():.3f}")
+    for throttle in (0.0, 0.2, 0.5, 0.8):
+        a = act[cruising].copy()
+        a[:, 1] = throttle
+        print(f"  throttle {throttle}: D {critic.scores(base, a).mean():.3f}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoint")
+    ap.add_argument("--dataset", default="")
+    args = ap.parse_args()
+    env = mjdrive.tasks.load("short_route", cameras=False)
+    expert = Expert(env, ExpertConfig(steer_noise=0.0), seed=0)
+    expert.reset()
+    drive(env, expert.act, "expert")
+    agent = CheckpointAgent(args.checkpoint)
+    drive(env, agent.act, "policy")
+    data = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+    if data.get("critic") and args.dataset:
+        print("critic on expert states (speed > 4 m/s):")
+        probe_critic(data, args.dataset)
+
+
+if __name__ == "__main__":
+    main()
