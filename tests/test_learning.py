@@ -94,7 +94,7 @@ def test_gail_from_scratch_critic_learns_to_tell_the_expert_from_the_policy(tmp_
 
 
 # first 80 / 80 of the deterministic evaluation, seeds 0, 1, 2 (docs/reproduction/ablation.md)
-STATE_BCGAIL_FIRST = (100_800, 115_200, None)
+STATE_BCGAIL_FIRST = (100_800, 115_200, 120_000)
 STATE_PPO_FIRST = (69_600, 110_400, None)
 STATE_BCGAIL_BUDGET = 110_400
 STATE_PPO_BUDGET = 72_000
