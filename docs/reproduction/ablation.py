@@ -33,6 +33,9 @@ ROWS = {
     "bcgail_first": ("bcgail", FIRST + ["--alpha", "1", "--alpha-half-life", "10"]),
     "bcgail": ("bcgail", []),
     "gail_learned_std0": ("gail", ["--learn-log-std", "--log-std", "0", "0"]),
+    # GAIL's PPO with PPO alone's settings (SB3's) and a log-std learned from -1: the state rung's GAIL
+    "gail_sb3": ("gail", ["--learn-log-std", "--log-std", "-1", "-1", "--lr", "3e-4", "--epochs", "10",
+                          "--minibatch-size", "64", "--clip", "0.2", "--value-head", "separate"]),
     "ppo": ("ppo", []),
     "ppo_sb3": ("ppo", ["--log-std", "0", "0", "--lr", "3e-4", "--epochs", "10", "--minibatch-size", "64",
                         "--clip", "0.2"]),
