@@ -16,8 +16,6 @@ from mjdrive.errors import UsageError
 REWARD_KINDS = ("softplus", "linear", "sigmoid")
 CRITIC_BOUNDS = ("tanh", "none")
 CRITIC_ACTIONS = ("executed", "labels")
-# The authors' critic schedule per route (gail-carla b42f4bb short, 1e4a437 long): epochs over the
-# rollout after a warm-up that starts at `critic_warmup_epochs`; random routes are long.
 # The settings of the first version here, before the authors' recipe: every change of the issue "GAIL
 # that learns" switched off. `GAILConfig(**FIRST_VERSION)` (BCGAILConfig: also FIRST_VERSION_ALPHA)
 # trains exactly as that version did; the ablation adds the changes back one at a time.
@@ -25,6 +23,8 @@ FIRST_VERSION = dict(
     FIRST_VERSION_PPO, critic_updates=4, critic_batch=0, critic_hidden=512, critic_bound="none", critic_dropout=0.0,
     critic_ct_weight=0.0, critic_max_grad_norm=0.0, critic_actions="labels")
 FIRST_VERSION_ALPHA = dict(alpha=1.0, alpha_half_life=10.0)
+# The authors' critic schedule per route (gail-carla b42f4bb short, 1e4a437 long): epochs over the
+# rollout after a warm-up that starts at `critic_warmup_epochs`; random routes are long.
 CRITIC_PER_TASK = {"short_route": dict(critic_epochs=4, critic_warmup_epochs=20)}
 CRITIC_LONG = dict(critic_epochs=2, critic_warmup_epochs=10)
 
