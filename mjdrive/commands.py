@@ -118,7 +118,7 @@ def cmd_evaluate(args) -> int:
         if previous is not None and not previous.get("complete", True):
             raise UsageError(f"{results_path} holds an incomplete run; continue it with --resume, "
                              f"or use another --out")
-    agent = load_agent(args.agent)
+    agent = load_agent(args.agent, act_timeout=args.act_timeout)
     logger = _logger(args)
     try:
         if nocrash:
@@ -218,6 +218,11 @@ def add_more_subcommands(sub) -> None:
     p.add_argument("--out", required=True, help="folder for results.json, error_map.png (and error.log)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted or failed run in --out after its finished episodes")
+    from mjdrive.evaluate import DEFAULT_ACT_TIMEOUT, SETUP_TIMEOUT
+
+    p.add_argument("--act-timeout", type=positive_float, default=DEFAULT_ACT_TIMEOUT,
+                   help=f"seconds an agent file's act() or reset() may take before the run fails with a timeout "
+                        f"(setup() and loading get at least {SETUP_TIMEOUT:g}) [default: {DEFAULT_ACT_TIMEOUT:g}]")
     _rerun_args(p)
     p.set_defaults(func=cmd_evaluate)
 

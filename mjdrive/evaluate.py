@@ -11,18 +11,31 @@ The file either sets `AGENT = MyAgent` or defines exactly one class with `setup`
 `act`. Optional attributes: `name` (agent id in the results), `camera_size` ((w, h) the agent
 wants; None for state-only agents) and `brake` (True: act returns [steer, throttle, brake];
 protocols that choose the action space, such as nocrash, turn the task's brake on for it; the
-tasks' own setting applies elsewhere).
+tasks' own setting applies elsewhere). On a task with the brake action (the traffic tasks) an
+agent that returns [steer, throttle] drives with brake 0, and a one-line note on stderr says so.
+
+An agent file runs in a process of its own (a fresh interpreter, never a fork; `load_agent`
+returns a ContainedAgent that forwards the calls): an act() or reset() that does not return within
+`act_timeout` seconds (`--act-timeout`, default 60; setup() and loading get at least 600), or an
+agent that ends its process (sys.exit, os._exit, a crash), fails the evaluation with that agent,
+call and step named, instead of hanging it or ending it without a word. Checkpoints (.pt) and the
+expert run in the evaluator's process.
 
 results.json schema (version 1), every field written:
 
     {"schema": "mjdrive-results/1", "agent": id, "mjdrive_version", "git_commit" (null outside git),
+     "mujoco_version", "dm_control_version", "torch_version" (the installed distributions' versions,
+     read from their metadata; null when one is not installed),
      "stochastic": bool (sampled actions / expert steering noise), "seed": int (episode k of every
      task has seed SEED + k: the expert's noise, the route draws), "protocol": "leaderboard" | "paper"
      | "nocrash" (CARLA's NoCrash: its own tasks, extra episode fields and a "nocrash" section,
      documented in mjdrive/nocrash.py),
      "tasks": [names], "episodes_per_task": int,
      "complete": bool (false while running or after a failure),
-     "error": null | {agent, task, episode, call, exception, message, log},
+     "error": null (complete runs only) | {agent, task, episode, call, exception, message, log}
+              (an incomplete file always has one: the failure, or, while the run goes on, an
+              "unfinished" entry naming the evaluating process: if that process is gone, it ended
+              before finishing),
      "episodes": [{task, episode, seed, route, status, paper_score, paper_score_max,
                    route_completion, infraction_penalty, driving_score, infractions_per_km,
                    distance_driven, duration, km_completed,
@@ -41,8 +54,13 @@ import dataclasses
 import importlib.util
 import inspect
 import json
+import os
+import signal
 import subprocess
+import sys
+import time
 import traceback
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -102,40 +120,241 @@ def _check_protocol(obj, where: str):
     return obj
 
 
-def load_agent(spec: str):
-    """'expert', a checkpoint file of mjdrive's agents (.pt), or a Python file with an agent class."""
+DEFAULT_ACT_TIMEOUT = 60.0  # seconds an act() or reset() of an agent file may take
+SETUP_TIMEOUT = 600.0  # at least this for loading an agent file and for its setup() (models load there)
+
+
+def check_act_timeout(value) -> float:
+    if (isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating))
+            or not np.isfinite(value) or value <= 0):
+        raise UsageError(f"act_timeout must be a number of seconds > 0, got {value!r}")
+    return float(value)
+
+
+def load_agent(spec: str, act_timeout: float = DEFAULT_ACT_TIMEOUT, contained: bool = True):
+    """'expert', a checkpoint file of mjdrive's agents (.pt), or a Python file with an agent class.
+    A Python file's agent runs in its own process (ContainedAgent, with `act_timeout`);
+    `contained=False` runs it in this one (no time limit: for a debugger)."""
     if spec == "expert":
         return ExpertAgent()
     path = Path(spec)
     if not path.exists():
         raise AgentError(f"agent {spec!r} is neither 'expert' nor an existing file")
     if path.suffix == ".py":
-        mod_spec = importlib.util.spec_from_file_location(f"mjdrive_user_agent_{path.stem}", path)
-        module = importlib.util.module_from_spec(mod_spec)
-        try:
-            mod_spec.loader.exec_module(module)
-        except Exception as exc:
-            raise AgentError(f"importing agent file {path} failed: {type(exc).__name__}: {exc}") from exc
-        cls = getattr(module, "AGENT", None)
-        if cls is None:
-            found = [c for _, c in inspect.getmembers(module, inspect.isclass)
-                     if c.__module__ == module.__name__ and all(hasattr(c, m) for m in ("setup", "reset", "act"))]
-            if len(found) != 1:
-                raise AgentError(f"{path} must set AGENT = <class> or define exactly one class with "
-                                 f"setup/reset/act; found {len(found)}")
-            cls = found[0]
-        try:
-            agent = cls()
-        except Exception as exc:
-            raise AgentError(f"creating the agent from {path} failed: {type(exc).__name__}: {exc}") from exc
-        if not getattr(agent, "name", None):
-            agent.name = path.stem
-        return _check_protocol(agent, str(path))
+        if contained:
+            return ContainedAgent(path, act_timeout)
+        return _agent_from_file(path)
     if path.suffix in (".pt", ".pth"):
         from mjdrive.agents.checkpoint import CheckpointAgent
 
         return _check_protocol(CheckpointAgent(path), str(path))
     raise AgentError(f"agent file {path} must be a .py file or a .pt checkpoint")
+
+
+def _agent_from_file(path: Path):
+    """The agent of a Python file (module docstring), created in this process."""
+    mod_spec = importlib.util.spec_from_file_location(f"mjdrive_user_agent_{path.stem}", path)
+    module = importlib.util.module_from_spec(mod_spec)
+    try:
+        mod_spec.loader.exec_module(module)
+    except Exception as exc:
+        raise AgentError(f"importing agent file {path} failed: {type(exc).__name__}: {exc}") from exc
+    cls = getattr(module, "AGENT", None)
+    if cls is None:
+        found = [c for _, c in inspect.getmembers(module, inspect.isclass)
+                 if c.__module__ == module.__name__ and all(hasattr(c, m) for m in ("setup", "reset", "act"))]
+        if len(found) != 1:
+            raise AgentError(f"{path} must set AGENT = <class> or define exactly one class with "
+                             f"setup/reset/act; found {len(found)}")
+        cls = found[0]
+    try:
+        agent = cls()
+    except Exception as exc:
+        raise AgentError(f"creating the agent from {path} failed: {type(exc).__name__}: {exc}") from exc
+    if not getattr(agent, "name", None):
+        agent.name = path.stem
+    return _check_protocol(agent, str(path))
+
+
+# -- agent files in a process of their own -------------------------------------------------------
+AGENT_ATTRIBUTES = ("name", "camera_size", "brake")  # the optional attributes the evaluator reads
+
+
+def _die_with_parent() -> None:
+    """Linux: the kernel kills this process when the evaluator dies, even by SIGKILL (an agent
+    stuck in act() would otherwise outlive it)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _agent_process(fd: int, path: str, sys_path: list) -> None:
+    """The agent's process: load the file, then answer (call, args) with ("ok", result) or
+    ("raised", exception, traceback) until told to close or the evaluator goes away."""
+    from multiprocessing.connection import Connection
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the evaluator's; it ends this process
+    _die_with_parent()
+    sys.path[:] = sys_path  # the evaluator's: the agent imports what it would have imported there
+    conn = Connection(fd)
+    try:
+        agent = _agent_from_file(Path(path))
+    except AgentError as exc:
+        conn.send(("load_error", str(exc)))
+        return
+    conn.send(("ready", {a: getattr(agent, a) for a in AGENT_ATTRIBUTES if hasattr(agent, a)}))
+    while True:
+        try:
+            call, args = conn.recv()
+        except (EOFError, OSError):
+            return
+        if call == "close":
+            return
+        try:
+            result = getattr(agent, call)(*args)
+        except BaseException as exc:  # SystemExit included: it is reported, the process stays
+            conn.send(("raised", f"{type(exc).__name__}: {exc}", "".join(traceback.format_exception(exc))))
+            continue
+        try:
+            conn.send(("ok", result))  # pickled before anything is written: a failure sends nothing
+        except Exception as exc:
+            conn.send(("unsendable", type(result).__name__, f"{type(exc).__name__}: {exc}"))
+
+
+# The agent's process is a fresh interpreter (never a fork: the evaluator may hold a GL context),
+# started as a command rather than by multiprocessing's spawn, which would import the caller's
+# __main__ again (a script without `if __name__ == "__main__":` would start evaluating twice).
+_AGENT_MAIN = ("import json, sys; from mjdrive.evaluate import _agent_process; "
+               "_agent_process(int(sys.argv[1]), sys.argv[2], json.loads(sys.argv[3]))")
+
+
+def _exit_cause(code) -> str:
+    return f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+
+
+def _stop_process(proc, conn) -> None:
+    try:
+        if proc.poll() is None:
+            conn.send(("close", None))
+    except (OSError, ValueError):
+        pass
+    try:
+        proc.wait(timeout=2.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=5.0)
+    conn.close()
+
+
+class ContainedAgent:
+    """An agent file run in a process of its own (a new interpreter: the evaluator may hold a GL
+    context, which no forked process may inherit). setup/reset/act are forwarded; act() and reset() must
+    answer within `act_timeout` seconds, setup() within max(act_timeout, SETUP_TIMEOUT). A call
+    that times out, or a process that ends, raises AgentCallError naming the call; the process
+    is then stopped, and a later call starts the agent afresh (its setup runs again)."""
+
+    def __init__(self, path, act_timeout: float = DEFAULT_ACT_TIMEOUT):
+        self.path = Path(path)
+        self.act_timeout = check_act_timeout(act_timeout)
+        self._proc = self._conn = None
+        self._finalizer = None
+        self.name = self.path.stem
+        for key, value in self._start().items():
+            setattr(self, key, value)
+
+    def _start(self) -> dict:
+        import socket
+        from multiprocessing.connection import Connection
+
+        ours, theirs = socket.socketpair()
+        try:
+            proc = subprocess.Popen([sys.executable, "-c", _AGENT_MAIN, str(theirs.fileno()), str(self.path),
+                                     json.dumps(sys.path)], pass_fds=(theirs.fileno(),))
+        finally:
+            theirs.close()
+        self._proc, self._conn = proc, Connection(ours.detach())
+        self._finalizer = weakref.finalize(self, _stop_process, proc, self._conn)
+        timeout = max(self.act_timeout, SETUP_TIMEOUT)
+        try:
+            msg = self._receive(timeout)
+        except (TimeoutError, _ProcessEnded) as exc:
+            self.close()
+            what = f"no answer within {timeout:g} s" if isinstance(exc, TimeoutError) else f"its process ended ({exc})"
+            raise AgentError(f"loading agent file {self.path} failed: {what}; an agent file defines its class "
+                             f"and does no work at import") from None
+        if msg[0] == "load_error":
+            self.close()
+            raise AgentError(msg[1])
+        return msg[1]
+
+    def _receive(self, timeout: float):
+        """The next message; TimeoutError after `timeout` s, _ProcessEnded when the process is
+        gone (its end of the connection closes with it)."""
+        deadline = time.monotonic() + timeout
+        if not self._conn.poll(max(0.0, deadline - time.monotonic())):
+            raise TimeoutError(f"no answer within {timeout:g} s")
+        try:
+            return self._conn.recv()
+        except (EOFError, OSError):
+            try:
+                code = self._proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                code = None
+            raise _ProcessEnded(_exit_cause(code) if code is not None else "its connection closed") from None
+
+    def call(self, call: str, where: str, *args):
+        """agent.call(*args) in the agent's process; failures as AgentCallError / AgentError."""
+        if self._proc is None or self._proc.poll() is not None:
+            self.close()
+            self._start()
+        timeout = self.act_timeout if call != "setup" else max(self.act_timeout, SETUP_TIMEOUT)
+        try:
+            self._conn.send((call, args))
+            msg = self._receive(timeout)
+        except TimeoutError:
+            self.close()
+            raise AgentCallError(self.name, call, where, exception=f"TimeoutError: {call}() did not return "
+                                 f"within {timeout:g} s", tb="",
+                                 message=f"agent {self.name!r} did not return from {call}() within {timeout:g} s "
+                                         f"({where}); make it faster, or allow more with --act-timeout") from None
+        except (_ProcessEnded, OSError) as exc:
+            cause = str(exc) if isinstance(exc, _ProcessEnded) else "its pipe closed"
+            self.close()
+            raise AgentCallError(self.name, call, where, exception=f"AgentProcessEnded: {cause}", tb="",
+                                 message=f"agent {self.name!r} ended its process ({cause}) in {call}() ({where}); "
+                                         f"an agent must return from its calls, not exit") from None
+        if msg[0] == "raised":
+            raise AgentCallError(self.name, call, where, exception=msg[1], tb=msg[2])
+        if msg[0] == "unsendable":
+            raise AgentError(f"agent {self.name!r} {call}() returned {msg[1]}, which cannot be passed back from "
+                             f"the agent's process ({where}): {msg[2]}; return plain numbers", call=call)
+        return msg[1]
+
+    def setup(self, config):
+        return self.call("setup", "setup", config)
+
+    def reset(self):
+        return self.call("reset", "reset")
+
+    def act(self, observation):
+        return self.call("act", "act", observation)
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None
+
+    def close(self) -> None:
+        """Stop the agent's process (a later call starts a new one)."""
+        if self._finalizer is not None:
+            self._finalizer()
+        self._proc = self._conn = self._finalizer = None
+
+
+class _ProcessEnded(Exception):
+    """The agent's process ended; the message is how (exit code or signal)."""
 
 
 def git_commit() -> str | None:
@@ -148,12 +367,16 @@ def git_commit() -> str | None:
 
 
 class AgentCallError(MjdriveError, RuntimeError):
-    """An agent raised (or exited) inside one of its calls; names the agent, the call and where."""
+    """An agent raised (or exited, or timed out) inside one of its calls; names the agent, the
+    call and where. `exception` is the "Type: message" of what happened, `traceback` its text
+    (for a contained agent, as its process reported it)."""
 
-    def __init__(self, agent_name: str, call: str, where: str, exc: BaseException):
+    def __init__(self, agent_name: str, call: str, where: str, exc: BaseException | None = None, *,
+                 exception: str | None = None, tb: str | None = None, message: str | None = None):
         self.agent_name, self.call, self.where, self.exc = agent_name, call, where, exc
-        self.traceback = "".join(traceback.format_exception(exc))
-        super().__init__(f"agent {agent_name!r} raised {type(exc).__name__}: {exc} in {call}() ({where})")
+        self.exception = exception if exception is not None else f"{type(exc).__name__}: {exc}"
+        self.traceback = tb if tb is not None else "".join(traceback.format_exception(exc))
+        super().__init__(message or f"agent {agent_name!r} raised {self.exception} in {call}() ({where})")
 
 
 def agent_name(agent) -> str:
@@ -163,6 +386,8 @@ def agent_name(agent) -> str:
 def _call(agent, call: str, where: str, *args):
     # BaseException: an agent calling sys.exit() must not end the evaluation with status 0 and
     # no results; Ctrl-C is the user's, not the agent's, and passes through.
+    if isinstance(agent, ContainedAgent):
+        return agent.call(call, where, *args)
     try:
         return getattr(agent, call)(*args)
     except KeyboardInterrupt:
@@ -171,29 +396,47 @@ def _call(agent, call: str, where: str, *args):
         raise AgentCallError(agent_name(agent), call, where, exc) from exc
 
 
+ACTION_NAMES = {2: "[steer, throttle]", 3: "[steer, throttle, brake]"}
+
+
+def _wanted(n: int) -> str:
+    """What an agent should return on a task with `n` actions."""
+    return (f"{n} numbers {ACTION_NAMES[n]}" + (" (or 2, [steer, throttle], to drive with brake 0)" if n == 3 else ""))
+
+
 def _check_action(agent, action, n: int, where: str) -> np.ndarray:
-    """The agent's action as a float array of the env's size, or an AgentError saying what came back."""
+    """The agent's action as a float array of the env's size (or [steer, throttle] on a task
+    with the brake action, which run_episode completes with brake 0), or an AgentError saying
+    what came back and what the task takes."""
     name = agent_name(agent)
     if isinstance(action, (dict, str, bytes)) or action is None:
         raise AgentError(f"agent {name!r} act() returned {type(action).__name__} ({where}); "
-                         f"return a sequence of {n} numbers [steer, throttle]")
+                         f"return a sequence of {_wanted(n)}")
     try:
         a = np.asarray(action, dtype=float)
     except (TypeError, ValueError) as exc:
         raise AgentError(f"agent {name!r} act() returned {type(action).__name__} that is not numbers ({where}): "
-                         f"{exc}; return [steer, throttle]") from None
-    if a.shape != (n,):
-        raise AgentError(f"agent {name!r} act() returned shape {a.shape} ({where}); return {n} numbers "
-                         f"[steer, throttle]")
+                         f"{exc}; return {_wanted(n)}") from None
+    if a.shape != (n,) and not (n == 3 and a.shape == (2,)):
+        if n == 2 and a.shape == (3,):
+            says = " (the agent says brake = True)" if getattr(agent, "brake", False) else ""
+            raise AgentError(f"agent {name!r} act() returned 3 numbers{says} ({where}), but this task has no brake "
+                             f"action: return 2 numbers [steer, throttle], or evaluate on a task with the brake "
+                             f"(the *_traffic tasks)")
+        raise AgentError(f"agent {name!r} act() returned shape {a.shape} ({where}); return {_wanted(n)}")
     if not np.all(np.isfinite(a)):
         raise AgentError(f"agent {name!r} act() returned non-finite values {a.tolist()} ({where})")
     return a
 
 
-def run_episode(env, agent, logger=None, episode_name: str = "", where: str = "", seed: int | None = None):
+def run_episode(env, agent, logger=None, episode_name: str = "", where: str = "", seed: int | None = None,
+                notes: set | None = None):
     """Drive one episode from the route start; returns (record, status). Agent failures raise
     AgentCallError / AgentError naming the agent, the call and the step. `seed` (the episode's
-    recorded seed) goes to agents with `bind_env(env, seed)`, such as the expert."""
+    recorded seed) goes to agents with `bind_env(env, seed)`, such as the expert. On a task with
+    the brake action, [steer, throttle] drives with brake 0, said once on stderr (once per run
+    when the runner passes its `notes` set)."""
+    notes = set() if notes is None else notes
     ts = env.reset()
     if hasattr(agent, "bind_env"):
         agent.bind_env(env, seed=seed)
@@ -209,6 +452,12 @@ def run_episode(env, agent, logger=None, episode_name: str = "", where: str = ""
         except AgentError as exc:
             exc.call = exc.call or "act"
             raise
+        if len(action) < n:
+            if "no brake" not in notes:
+                notes.add("no brake")
+                print(f"note: agent {agent_name(agent)!r} returns [steer, throttle] on a task with the brake action "
+                      f"({where or 'this task'}); it drives with brake 0", file=sys.stderr)
+            action = np.append(action, 0.0)
         ts = env.step(action)
         step += 1
         if logger is not None:
@@ -282,10 +531,30 @@ def _resume_from(path: Path, fresh: dict, same=None) -> dict:
     return fresh
 
 
+# results.json key -> distribution whose installed version it records
+VERSIONED = {"mujoco_version": "mujoco", "dm_control_version": "dm-control", "torch_version": "torch"}
+
+
+def package_versions() -> dict:
+    """The installed versions of the simulator's and the agents' libraries, from their
+    distributions' metadata (nothing is imported: mjdrive stays free of torch); None when one
+    is not installed."""
+    from importlib import metadata
+
+    out = {}
+    for key, dist in VERSIONED.items():
+        try:
+            out[key] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[key] = None
+    return out
+
+
 def new_results(agent, *, tasks, episodes: int, seed: int, stochastic: bool, protocol: str) -> dict:
     """The results dict of a run that has not driven yet (schema in the module docstring)."""
     return {"schema": SCHEMA, "agent": agent_name(agent), "mjdrive_version": mjdrive.__version__,
-            "git_commit": git_commit(), "stochastic": stochastic, "seed": seed, "protocol": protocol,
+            "git_commit": git_commit(), **package_versions(), "stochastic": stochastic, "seed": seed,
+            "protocol": protocol,
             "tasks": list(tasks), "episodes_per_task": int(episodes), "complete": False, "error": None,
             "episodes": [], "global": {}}
 
@@ -341,13 +610,23 @@ def run_plan(agent, results: dict, plan, *, total: int, out=None, logger=None, p
     from tqdm import tqdm
 
     name = agent_name(agent)
+    if out is not None:
+        probe_output_dir(out)  # before any work: a folder that only looks writable is found now
+    notes: set = set()
+    state = {"task": (results["tasks"] or [None])[0], "k": 0}
 
     def save():
         results["global"] = summarize(results)
         if summarize_fn is not None:
             summarize_fn(results)
+        if not results["complete"] and results["error"] is None:
+            # an incomplete file never reads as a clean one: if this process dies without a word
+            # (killed, or an in-process agent's os._exit), this entry is what is left
+            results["error"] = unfinished_error(name, state["task"], state["k"] + 1, len(results["episodes"]))
         if out is not None:
             write_results(results, out)
+        if results["error"] is not None and results["error"].get("call") == UNFINISHED:
+            results["error"] = None
 
     bar = tqdm(total=total, desc=f"{desc} {name}", unit="episode", disable=not progress,
                initial=len(results["episodes"]))
@@ -360,9 +639,10 @@ def run_plan(agent, results: dict, plan, *, total: int, out=None, logger=None, p
                     _call(agent, "setup", f"task {task}", item.config)
                     continue
                 task, k = item.task, item.k
+                state.update(task=task, k=k)
                 prefix = getattr(logger, "episode_prefix", "")
                 record, status = run_episode(item.env, agent, logger, f"{prefix + '_' if prefix else ''}{task}_{k}",
-                                             where=f"task {task}, episode {k}", seed=item.seed)
+                                             where=f"task {task}, episode {k}", seed=item.seed, notes=notes)
                 results["episodes"].append(episode_entry(task, k, item.seed, record, status, **item.fields))
                 save()
                 bar.update(1)
@@ -370,7 +650,7 @@ def run_plan(agent, results: dict, plan, *, total: int, out=None, logger=None, p
         results["error"] = {"agent": name, "task": task, "episode": k,
                             "call": getattr(exc, "call", None),
                             "exception": f"{type(exc).__name__}: {exc}" if not isinstance(exc, AgentCallError)
-                            else f"{type(exc.exc).__name__}: {exc.exc}",
+                            else exc.exception,
                             "message": str(exc) or type(exc).__name__}
         if out is not None:
             tb = exc.traceback if isinstance(exc, AgentCallError) else "".join(traceback.format_exception(exc))
@@ -385,6 +665,38 @@ def run_plan(agent, results: dict, plan, *, total: int, out=None, logger=None, p
     if out is not None:  # an earlier sitting's failure, now resumed past: its log would contradict results.json
         (out / "error.log").unlink(missing_ok=True)
     return results
+
+
+UNFINISHED = "(unfinished)"  # the "call" of the error entry of a run still going on
+
+
+def unfinished_error(agent: str, task, episode: int, done: int) -> dict:
+    """The "error" entry results.json holds while its run goes on (module docstring)."""
+    return {"agent": agent, "task": task, "episode": episode, "call": UNFINISHED, "exception": None,
+            "message": f"unfinished: evaluation process {os.getpid()} wrote this after {done} finished episode(s); "
+                       f"if that process is no longer running it ended before finishing (killed, or its "
+                       f"process exited): rerun with --resume to finish", "log": None}
+
+
+def probe_output_dir(out) -> Path:
+    """Create (and remove) a file in the output folder, creating the folder if needed, so that a
+    folder that cannot be written is refused before any work, even where os.access says yes
+    (root under /proc, a read-only mount, a full disk)."""
+    out = Path(out)
+    made = [p for p in (out, *out.parents) if not p.exists()]
+    probe = out / f".mjdrive-probe.{os.getpid()}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with open(probe, "x") as f:
+            f.write("probe")
+        probe.unlink()
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot write there ({exc.strerror or exc}); choose another folder") from None
+    finally:
+        for p in made:  # leave no trace: the results create it again
+            with contextlib.suppress(OSError):
+                p.rmdir()
+    return out
 
 
 def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool = False, logger=None,
