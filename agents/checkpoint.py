@@ -4,11 +4,16 @@ A checkpoint is a torch file holding a dict: format "mjdrive-agent" v1, kind ("b
 "gail", "bcgail"), the training config, camera config (None for a state-only policy),
 observation spec, mjdrive version, the policy's state_dict and (for resuming) optimizer state,
 progress and log; the learners add the critic, normalisers, rng states and actor snapshots. Writes are atomic (temp file + rename).
+
+Checkpoints come from other people (leaderboards are made of them), and unpickling an arbitrary
+file can run code, so reading one unpickles only torch's plain types plus the few classes listed
+in SAFE_GLOBALS, each rebuilt from its fields; a file naming anything else is refused unread.
 """
 
 from __future__ import annotations
 
 import os
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +24,28 @@ from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.errors import MissingFileError, UsageError
 
 FORMAT, VERSION = "mjdrive-agent", 1
+
+
+def _safe_globals() -> list:
+    """What a checkpoint holds besides tensors and plain containers: numpy arrays and scalars
+    (rng states, normalisers, physics states) and the records of actor snapshots (the route
+    driven, its polyline, the lighting, traffic vehicles). None of these runs code when rebuilt."""
+    from numpy._core import multiarray
+
+    from mjdrive.lighting import Lighting
+    from mjdrive.route import RoadOption, Route
+    from mjdrive.town.geometry import Polyline
+    from mjdrive.traffic import Vehicle
+
+    return [multiarray._reconstruct, multiarray.scalar, np.ndarray, np.dtype, *_numpy_dtype_classes(),
+            Route, RoadOption, Polyline, Lighting, Vehicle]
+
+
+def _numpy_dtype_classes() -> list:
+    # numpy >= 1.25 pickles some dtypes by their class (numpy.dtypes.Float64DType, ...)
+    import numpy.dtypes
+
+    return [c for c in vars(numpy.dtypes).values() if isinstance(c, type) and issubclass(c, np.dtype)]
 
 
 def save_checkpoint(path, payload: dict) -> Path:
@@ -51,7 +78,12 @@ def load_checkpoint(path, device="cpu") -> dict:
     if not path.exists():
         raise MissingFileError(f"no checkpoint at {path}")
     try:
-        data = torch.load(path, map_location=device, weights_only=False)
+        with torch.serialization.safe_globals(_safe_globals()):
+            data = torch.load(path, map_location=device, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise UsageError(f"{path} was not loaded: it names {_unsafe_names(path) or 'objects'} that an mjdrive "
+                         "checkpoint never holds, and unpickling those could run code from the file; use a "
+                         "checkpoint that mjdrive wrote (train one, or ask its author for one)") from exc
     except Exception as exc:
         raise UsageError(f"{path} is not a readable checkpoint ({type(exc).__name__}: {exc}); "
                          "train again or pick another file") from exc
@@ -60,6 +92,16 @@ def load_checkpoint(path, device="cpu") -> dict:
     if data.get("version") != VERSION:
         raise UsageError(f"{path} has checkpoint version {data.get('version')}, this mjdrive reads {VERSION}")
     return data
+
+
+def _unsafe_names(path) -> str:
+    """The globals in the file's pickle outside the allowed list (read without running them)."""
+    try:
+        names = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    except Exception:  # not even a readable archive: the load error itself says enough
+        return ""
+    allowed = {f"{g.__module__}.{g.__qualname__}" for g in _safe_globals()}
+    return ", ".join(n for n in names if n not in allowed)
 
 
 def policy_from_checkpoint(data: dict, device="cpu") -> PolicyNetwork:

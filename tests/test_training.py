@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from mjdrive.actors import ActorFailure, Actors, ActorSpec
+from mjdrive.agents.checkpoint import load_checkpoint
 
 MJDRIVE = [sys.executable, "-m", "mjdrive.cli"]
 TINY = ["--preset", "state", "--actors", "2", "--timesteps-per-update", "200", "--minibatch-size", "100",
@@ -89,8 +90,8 @@ def test_resume_after_a_kill_continues_bit_identically(tmp_path, state_demos):
     assert 2 <= _log_lines(killed) < 5
     r = _run(args + ["--out", str(killed)])
     assert r.returncode == 0 and "resuming from" in r.stdout, r.stderr
-    a = torch.load(straight / "last.pt", weights_only=False)
-    b = torch.load(killed / "last.pt", weights_only=False)
+    a = load_checkpoint(straight / "last.pt")
+    b = load_checkpoint(killed / "last.pt")
     for k in a["policy"]:
         assert torch.equal(a["policy"][k], b["policy"][k]), k
     for k in a["critic"]["net"]:
@@ -125,7 +126,7 @@ def test_a_killed_actor_stops_the_run_with_a_resumable_checkpoint(tmp_path):
     assert proc.returncode != 0
     assert "actor 1 died during step (signal 9)" in err and "resumes it with the same command" in err
     assert "position=" in err and "episode_step=" in err  # the task's state when it died
-    ck = torch.load(out / "last.pt", weights_only=False)
+    ck = load_checkpoint(out / "last.pt")
     assert ck["updates"] >= 1 and all(np.isfinite(v).all() for v in (p.numpy() for p in ck["policy"].values()))
 
 
@@ -197,21 +198,21 @@ def test_init_from_a_bc_checkpoint_starts_from_its_weights(tmp_path):
 
     record("short_route", 1, tmp_path / "d.h5", camera_size=(96, 54), progress=False)
     train_bc(BCConfig(dataset=str(tmp_path / "d.h5"), out=str(tmp_path / "bc"), epochs=1), progress=False)
-    bc = torch.load(tmp_path / "bc" / "best.pt", weights_only=False)["policy"]
+    bc = load_checkpoint(tmp_path / "bc" / "best.pt")["policy"]
     out = tmp_path / "ppo"
     r = _run(["train", "ppo", "--out", str(out), "--init", str(tmp_path / "bc" / "best.pt"), "--preset", "fast",
               "--actors", "2", "--timesteps-per-update", "100", "--minibatch-size", "100", "--epochs", "1",
               "--interactions", "100", "--lr", "0", "--value-head", "shared", "--no-learn-log-std",
               "--log-std", "-2", "-3.2", "--target-encoding", "linear"])
     assert r.returncode == 0 and "initialised the policy from" in r.stdout, r.stderr
-    after = torch.load(out / "last.pt", weights_only=False)["policy"]
+    after = load_checkpoint(out / "last.pt")["policy"]
     assert all(torch.equal(bc[k], after[k]) for k in bc)  # lr 0: the BC weights, untouched
     # PPO's own network (a separate value head, a learned log-std): the shared parts and the mean heads
     own = _run(["train", "ppo", "--out", str(tmp_path / "own"), "--init", str(tmp_path / "bc" / "best.pt"),
                 "--preset", "fast", "--actors", "2", "--timesteps-per-update", "100", "--minibatch-size", "100",
                 "--epochs", "1", "--interactions", "100", "--lr", "0", "--target-encoding", "linear"])
     assert own.returncode == 0 and "(new: log_std, value_fc.0.bias" in own.stdout, own.stderr
-    after = torch.load(tmp_path / "own" / "last.pt", weights_only=False)["policy"]
+    after = load_checkpoint(tmp_path / "own" / "last.pt")["policy"]
     assert all(torch.equal(bc[k], after[k]) for k in bc if k.startswith("encoder") or k.startswith("fc.0"))
     assert torch.equal(bc["fc.2.weight"][:2], after["fc.2.weight"])
     encoding = _run(["train", "ppo", "--out", str(tmp_path / "p3"), "--init", str(tmp_path / "bc" / "best.pt"),

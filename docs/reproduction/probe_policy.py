@@ -69,7 +69,7 @@ def main():
     drive(env, expert.act, "expert")
     agent = CheckpointAgent(args.checkpoint)
     drive(env, agent.act, "policy")
-    data = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+    data = agent.data
     if data.get("critic") and args.dataset:
         print("critic on expert states (speed > 4 m/s):")
         probe_critic(data, args.dataset)
