@@ -14,6 +14,10 @@ agent blocked) also sends the observation it ended in, for the learner to bootst
 An actor that dies, raises or stops answering raises `ActorFailure` in the learner, naming the
 actor, what it was doing and the state of its episode; the other actors are shut down.
 
+One machine runs at most `actor_limit()` actors (8 per CPU core, at least 16; the environment
+variable MJDRIVE_MAX_ACTORS overrides): more are refused before the first starts, by both
+backends on this machine and by the command line before any work.
+
 `ActorGroup` is the interface the learner drives; `Actors` (here) and `mjdrive.ray_actors.RayActors`
 (Ray actors, restarted when they die) implement it, both answering through one `TaskHandler`.
 """
@@ -33,6 +37,39 @@ from mjdrive.errors import MjdriveError, UsageError
 # those threads only compete (measured: benchmarks/train_throughput.py)
 DEFAULT_ENV = {"LP_NUM_THREADS": "1"}
 START_TIMEOUT = 600.0  # seconds for an actor to build its task (town compile, GL context)
+# The most actors one machine runs: each is a process with its own task and GL context (~230 MB
+# with cameras), stepped in lock step, so past a few per core they only wait for each other.
+ACTORS_PER_CORE = 8
+MIN_ACTOR_LIMIT = 16  # so that the paper's 10 run on any machine
+MAX_ACTORS_ENV = "MJDRIVE_MAX_ACTORS"
+
+
+def actor_limit() -> tuple[int, str]:
+    """(the most actors this machine may run, the rule that gave it): ACTORS_PER_CORE per CPU
+    core (os.cpu_count()), at least MIN_ACTOR_LIMIT; the MJDRIVE_MAX_ACTORS environment variable,
+    where set, instead."""
+    text = os.environ.get(MAX_ACTORS_ENV, "").strip()
+    if text:
+        try:
+            limit = int(text)
+        except ValueError:
+            limit = 0
+        if limit < 1:
+            raise UsageError(f"{MAX_ACTORS_ENV}={text!r} is not a whole number >= 1: set it to the most actors "
+                             "this machine may run, or unset it for the default rule")
+        return limit, f"{MAX_ACTORS_ENV}={limit}"
+    cores = os.cpu_count() or 1
+    return (max(MIN_ACTOR_LIMIT, ACTORS_PER_CORE * cores),
+            f"{ACTORS_PER_CORE} per CPU core, at least {MIN_ACTOR_LIMIT}; this machine has {cores} cores")
+
+
+def check_actor_count(n: int) -> None:
+    """Refuse more actors than this machine may run (`actor_limit`), before any starts."""
+    limit, rule = actor_limit()
+    if n > limit:
+        raise UsageError(f"{n} actors are more than this machine may run: at most {limit} ({rule}); use fewer "
+                         f"--actors, set {MAX_ACTORS_ENV}={n} to allow them, or run them on a Ray cluster "
+                         "(--backend ray --ray-address HEAD_IP:6379)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,6 +225,7 @@ class Actors(ActorGroup):
     """N actor processes stepped in lock step. Use as a context manager, or call close()."""
 
     def __init__(self, specs: list[ActorSpec], timeout: float = 120.0, env_vars: dict | None = None):
+        check_actor_count(len(specs))
         ctx = multiprocessing.get_context("spawn")
         self.specs = list(specs)
         self.timeout = timeout

@@ -19,8 +19,12 @@ actor's step with a `StepResult` whose `restarted` holds the restart's record an
 `observation` is the snapshot's. The learner's `collect` then re-collects that actor's whole
 segment from the snapshot; the half segment is never used. An actor that dies in `get_state` is
 put back to the previous snapshot, which `get_state` returns for it, and its next step reports
-the restart. Each restart is also kept for `pop_restarts()` (the learner's log). An actor that
-raises, hangs (`timeout`) or runs out of restarts raises `ActorFailure`, as a local one does.
+the restart. An actor that dies between two calls is handled alike whatever the next call is
+(step, reset, get_state, set_state): Ray may hand that call to the new process, which has never
+been reset; each call names the process it is meant for (`_Worker.incarnation`), so the new one
+refuses it unanswered and it is put back before the call is sent again. Each restart is also
+kept for `pop_restarts()` (the learner's log). An actor that raises, hangs (`timeout`) or runs
+out of restarts raises `ActorFailure`, as a local one does.
 """
 
 from __future__ import annotations
@@ -31,7 +35,8 @@ import time
 
 import numpy as np
 
-from mjdrive.actors import START_TIMEOUT, ActorFailure, ActorGroup, ActorSpec, StepResult, TaskHandler, worker_env
+from mjdrive.actors import (START_TIMEOUT, ActorFailure, ActorGroup, ActorSpec, StepResult, TaskHandler,
+                            check_actor_count, worker_env)
 from mjdrive.errors import MjdriveError, UsageError
 
 MAX_RESTARTS = 3  # per actor and run: an actor that keeps dying has a cause a restart will not fix
@@ -47,16 +52,28 @@ def import_ray():
 
 
 class _Worker:
-    """The body of one Ray actor (made remote in RayActors)."""
+    """The body of one Ray actor (made remote in RayActors).
+
+    `incarnation` is drawn anew each time Ray builds the actor, so a restarted actor knows the
+    learner's calls were meant for the process it replaces: Ray delivers a call sent after a
+    death it had not yet reported to the new process, whose task has not been reset or put back
+    to any snapshot. Such a call is answered "restarted" and not run."""
 
     def __init__(self, spec: ActorSpec):
         self.handler = TaskHandler(spec)
+        self.incarnation = os.urandom(8).hex()
 
-    def ready(self) -> int:
-        return os.getpid()
+    def ready(self) -> tuple[int, str]:
+        return os.getpid(), self.incarnation
 
-    def call(self, cmd: str, arg) -> tuple:
+    def call(self, cmd: str, arg, incarnation: str) -> tuple:
+        if incarnation != self.incarnation:
+            return ("restarted", None, None)
         return self.handler.answer(cmd, arg)
+
+
+class ActorRestarted(Exception):
+    """An actor's process ended between two calls (none in flight) and Ray started a new one."""
 
 
 def _cause(exc) -> str:
@@ -83,6 +100,7 @@ class RayActors(ActorGroup):
         self.max_restarts = max_restarts
         self.state = [{"task": s.task, "command": "start", "episode_step": 0} for s in self.specs]
         self.workers, self.pids = [], []
+        self.incarnations = []  # each actor's current process, as its calls name it (_Worker)
         self.snapshots = [None] * len(self.specs)  # where a restarted actor is put back
         self.pending = {}  # actor -> (restart record, observation): reported by its next step
         self.restart_count = [0] * len(self.specs)
@@ -90,6 +108,8 @@ class RayActors(ActorGroup):
         self.owns_ray = False
         if not ray.is_initialized():
             local = not address and not os.environ.get("RAY_ADDRESS")
+            if local:  # a Ray started here runs every actor on this machine
+                check_actor_count(len(self.specs))
             # a loaded machine can take longer than Ray's default to start its agents
             os.environ.setdefault("RAY_agent_register_timeout_ms", "120000")
             try:
@@ -143,9 +163,11 @@ class RayActors(ActorGroup):
                            f"{ray.available_resources().get('CPU', 0):g} CPUs free in the cluster; each actor "
                            f"needs {num_cpus:g}")
             try:
-                self.pids.append(ray.get(ref))
+                pid, incarnation = ray.get(ref)
             except ray.exceptions.RayError as exc:
                 self._fail(i, "died during start", _cause(exc))
+            self.pids.append(pid)
+            self.incarnations.append(incarnation)
 
     # -- transport -----------------------------------------------------------------------------
     def _fail(self, i: int, what: str, detail: str = ""):
@@ -155,12 +177,13 @@ class RayActors(ActorGroup):
 
     def _send(self, which: list, cmd: str, args: list) -> dict:
         """{actor: ("ok", reply) | ("died", exception)}; raises ActorFailure for an actor that
-        raised or hung."""
+        raised or hung. An actor that died before the call (its new process answers "restarted")
+        counts as one that died during it."""
         ray = self.ray
         refs = {}
         for i, arg in zip(which, args):
             self.state[i]["command"] = cmd
-            refs[i] = self.workers[i].call.remote(cmd, arg)
+            refs[i] = self.workers[i].call.remote(cmd, arg, self.incarnations[i])
         ready, _ = ray.wait(list(refs.values()), num_returns=len(refs), timeout=self.timeout)
         ready = set(ready)
         out = {}
@@ -171,6 +194,10 @@ class RayActors(ActorGroup):
                 status, reply, position = ray.get(ref)
             except ray.exceptions.RayActorError as exc:  # the process died (or its node went away)
                 out[i] = ("died", exc)
+                continue
+            if status == "restarted":
+                out[i] = ("died", ActorRestarted(f"the process (pid {self.pids[i]}) ended before {cmd} was sent and "
+                                                 "Ray started a new one"))
                 continue
             self.state[i]["position"] = position
             if status == "error":
@@ -191,7 +218,8 @@ class RayActors(ActorGroup):
             deadline = time.monotonic() + START_TIMEOUT
             while True:  # calls fail while Ray restarts the actor; the first that answers is the new one
                 try:
-                    self.pids[i] = ray.get(self.workers[i].ready.remote(), timeout=max(1.0, deadline - time.monotonic()))
+                    self.pids[i], self.incarnations[i] = ray.get(self.workers[i].ready.remote(),
+                                                                 timeout=max(1.0, deadline - time.monotonic()))
                     break
                 except ray.exceptions.ActorUnavailableError:
                     if time.monotonic() > deadline:
