@@ -65,14 +65,37 @@ def cmd_snapshot(args) -> int:
     return 0
 
 
-def cmd_tasks(args) -> int:
+def text_table(header: list[str], rows: list[list[str]]) -> str:
+    """Columns aligned with spaces, for people (programs read --json)."""
+    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows)]
+    return "\n".join("  ".join(str(c).ljust(w) for c, w in zip(row, widths)).rstrip() for row in [header, *rows])
+
+
+def task_listing() -> dict:
+    """The registered tasks: the (domain, task) pairs, the tags, the gymnasium ids, and per task
+    its towns, tags and gymnasium id."""
     import mjdrive.tasks
     from mjdrive.gym import IDS
 
     suite = mjdrive.tasks.SUITE
-    print(json.dumps({"dm_control": [list(pair) for pair in mjdrive.tasks.ALL_TASKS],
-                      "tags": {tag: list(suite.tagged(tag)) for tag in ("paper", "generalisation", "traffic")},
-                      "gymnasium": list(IDS)}, indent=2))
+    tags = {tag: list(suite.tagged(tag)) for tag in suite.tags()}
+    ids = {task: gym_id for gym_id, task in IDS.items()}
+    return {"dm_control": [list(pair) for pair in mjdrive.tasks.ALL_TASKS], "tags": tags, "gymnasium": list(IDS),
+            "tasks": [{"name": name, "towns": list(mjdrive.tasks.TASK_DOMAINS[name]),
+                       "tags": [t for t, names in tags.items() if name in names], "gymnasium": ids.get(name)}
+                      for name in mjdrive.tasks.TASK_NAMES]}
+
+
+def cmd_tasks(args) -> int:
+    listing = task_listing()
+    if args.json:
+        print(json.dumps(listing, allow_nan=False))
+        return 0
+    rows = [[t["name"], ", ".join(t["towns"]), ", ".join(t["tags"]) or "-", t["gymnasium"] or "-"]
+            for t in listing["tasks"]]
+    print(text_table(["task", "towns", "tags", "gymnasium id"], rows))
+    print('\nload one with mjdrive.tasks.load("town01", "short_route") or, after import mjdrive, '
+          'gymnasium.make("mjdrive/ShortRoute-v0"); --json for programs')
     return 0
 
 
@@ -89,7 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pretty", action="store_true", help="shadows and MSAA (slow on a CPU)")
     p.set_defaults(func=cmd_snapshot)
 
-    p = sub.add_parser("tasks", help="list the registered tasks")
+    p = sub.add_parser("tasks", help="list the registered tasks (a table; --json for programs)")
+    p.add_argument("--json", action="store_true",
+                   help="one JSON document instead of the table: dm_control (domain, task) pairs, tags, gymnasium "
+                        "ids, and per task its towns, tags and gymnasium id")
     p.set_defaults(func=cmd_tasks)
 
     from mjdrive import commands  # the data, evaluation and training commands

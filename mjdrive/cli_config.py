@@ -2,7 +2,9 @@
 from the field's docstring, its default from the dataclass, its choices where a field has them.
 
 Restating a default or a help text by hand in a parser is how the two drift apart; here the
-dataclass is the only place either is written.
+dataclass is the only place either is written. Defaults are shown as they would be typed
+(`show_default`). A field named `actors` (the training and reproduce configs) has its limit on
+this machine added to its help and is checked against it by `config_from_args`, before any work.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import os
 import typing
 
 from mjdrive.cli_types import finite_float, nonneg_int
@@ -30,6 +33,45 @@ def field_docs(cls) -> dict[str, str]:
     return docs
 
 
+def show_default(value) -> str:
+    """A default as the help shows it: as it would be typed on the command line. Floats in at
+    most 6 significant digits (0.9330329915368074 -> 0.933033), a tuple as its values (0.9 0.99),
+    booleans as on / off, an empty text or None as `none`."""
+    if value is None or value == "":
+        return "none"
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, (tuple, list)):
+        return " ".join(show_default(v) for v in value) or "none"
+    return str(value)
+
+
+def _actors_note() -> str:
+    from mjdrive.actors import MAX_ACTORS_ENV, actor_limit
+    from mjdrive.errors import UsageError
+
+    try:
+        limit, rule = actor_limit()
+    except UsageError:  # a bad MJDRIVE_MAX_ACTORS is named when the option is used, not in --help
+        limit, rule = "?", f"{MAX_ACTORS_ENV} is not a whole number"
+    return (f" At most {limit} on this machine ({rule}); {MAX_ACTORS_ENV}=N overrides; not checked with "
+            "--backend ray on a cluster (--ray-address or RAY_ADDRESS), whose CPUs are.")
+
+
+def check_actors(values: dict) -> None:
+    """`actors` against this machine's limit (mjdrive.actors.actor_limit), unless they run on a Ray
+    cluster (--backend ray with --ray-address or RAY_ADDRESS), whose CPUs RayActors checks."""
+    if "actors" not in values:
+        return
+    from mjdrive.actors import check_actor_count
+
+    cluster = values.get("backend") == "ray" and (values.get("ray_address") or os.environ.get("RAY_ADDRESS"))
+    if not cluster:
+        check_actor_count(values["actors"])
+
+
 def add_config_arguments(parser, cls, required=("out",), choices: dict | None = None, skip=(),
                          defaults: dict | None = None, types: dict | None = None) -> None:
     """One `--field-name` per field of `cls` (bools as --x / --no-x, tuples as N values).
@@ -44,8 +86,9 @@ def add_config_arguments(parser, cls, required=("out",), choices: dict | None = 
             continue
         flag = "--" + f.name.replace("_", "-")
         kind = hints[f.name]
-        default, shown = defaults.get(f.name, (f.default, f.default))
-        help_text = docs.get(f.name, "")
+        default, shown = defaults.get(f.name, (f.default, None))
+        shown = show_default(default) if shown is None else shown
+        help_text = docs.get(f.name, "") + (_actors_note() if f.name == "actors" else "")
         kw = dict(dest=f.name, help=help_text if f.name in required else f"{help_text} [default: {shown}]")
         kw.update(required=True) if f.name in required else kw.update(default=default)
         if kind is bool:
@@ -60,6 +103,9 @@ def add_config_arguments(parser, cls, required=("out",), choices: dict | None = 
 
 
 def config_from_args(cls, args, **override):
-    """An instance of `cls` from the parsed options (fields the parser skipped keep their defaults)."""
+    """An instance of `cls` from the parsed options (fields the parser skipped keep their defaults);
+    more actors than this machine may run are refused here (`check_actors`)."""
     values = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if hasattr(args, f.name)}
-    return cls(**{**values, **override})
+    values = {**values, **override}
+    check_actors(values)
+    return cls(**values)

@@ -850,12 +850,16 @@ def check_results(data, path, prefix: str = "") -> dict:
 
 def leaderboard(paths) -> str:
     """One markdown table (agent x task) from several results files or folders; NoCrash runs
-    get their own table below it (agent x traffic level, with the success rate)."""
-    rows = ["| agent | task | episodes | paper score | route completion % | driving score |",
-            "| --- | --- | ---: | ---: | ---: | ---: |"]
-    runs = [r for p in paths for r in load_results(p)]
-    nocrash = [r for r in runs if r.get("protocol") == "nocrash"]
-    for r in (r for r in runs if r.get("protocol") != "nocrash"):
+    get their own table below it (agent x traffic level, with the success rate). The last
+    column, `results`, names the file or folder each row came from, as given, so that two runs
+    of one agent on one task tell apart."""
+    rows = ["| agent | task | episodes | paper score | route completion % | driving score | results |",
+            "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
+    runs = [(r, str(p).replace("|", "\\|")) for p in paths for r in load_results(p)]
+    nocrash = [(r, source) for r, source in runs if r.get("protocol") == "nocrash"]
+    for r, source in runs:
+        if r.get("protocol") == "nocrash":
+            continue
         for task, g in r["global"].items():
             if not g["n_episodes"]:
                 continue
@@ -864,11 +868,14 @@ def leaderboard(paths) -> str:
                 return f"{g[m]['mean']:.1f} ± {g[m]['std']:.1f}"
             agent = r["agent"] if r.get("complete", True) else f"{r['agent']} (incomplete)"
             rows.append(f"| {agent} | {task} | {g['n_episodes']} | {ms('paper_score')} / {g['paper_score_max']} "
-                        f"| {ms('route_completion')} | {ms('driving_score')} |")
+                        f"| {ms('route_completion')} | {ms('driving_score')} | {source} |")
     if nocrash:
         from mjdrive.nocrash import table_rows
 
+        head = table_rows([])
+        table = [head[0] + " results |", head[1] + " --- |"]
+        table += [row + f" {source} |" for r, source in nocrash for row in table_rows([r])[2:]]
         if len(runs) == len(nocrash):
-            return "\n".join(table_rows(nocrash))
-        rows += ["", *table_rows(nocrash)]
+            return "\n".join(table)
+        rows += ["", *table]
     return "\n".join(rows)
