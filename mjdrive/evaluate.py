@@ -315,6 +315,7 @@ class ContainedAgent:
             self._conn.send((call, args))
             msg = self._receive(timeout)
         except TimeoutError:
+            self._proc.kill()  # it is busy: a polite close would only wait
             self.close()
             raise AgentCallError(self.name, call, where, exception=f"TimeoutError: {call}() did not return "
                                  f"within {timeout:g} s", tb="",
@@ -455,8 +456,10 @@ def run_episode(env, agent, logger=None, episode_name: str = "", where: str = ""
         if len(action) < n:
             if "no brake" not in notes:
                 notes.add("no brake")
-                print(f"note: agent {agent_name(agent)!r} returns [steer, throttle] on a task with the brake action "
-                      f"({where or 'this task'}); it drives with brake 0", file=sys.stderr)
+                from tqdm import tqdm  # above a progress bar, not through it
+
+                tqdm.write(f"note: agent {agent_name(agent)!r} returns [steer, throttle] on a task with the brake "
+                           f"action ({where or 'this task'}); it drives with brake 0", file=sys.stderr)
             action = np.append(action, 0.0)
         ts = env.step(action)
         step += 1
@@ -753,15 +756,16 @@ def write_results(results: dict, out_dir) -> Path:
 
 
 def format_table(results: dict) -> str:
+    w = max([14, *map(len, results["global"])])  # short_route_traffic is wider than the paper's names
     rows = [f"agent: {results['agent']}",
-            f"{'task':14s} {'episodes':>8s} {'paper score':>16s} {'completion %':>16s} {'driving score':>16s} {'inf/km':>7s}"]
+            f"{'task':{w}s} {'episodes':>8s} {'paper score':>16s} {'completion %':>16s} {'driving score':>16s} {'inf/km':>7s}"]
     for task, g in results["global"].items():
         if not g["n_episodes"]:
             continue
         ps = f"{g['paper_score']['mean']:.1f}±{g['paper_score']['std']:.1f}/{g['paper_score_max']}"
         rc = f"{g['route_completion']['mean']:.1f}±{g['route_completion']['std']:.1f}"
         ds = f"{g['driving_score']['mean']:.1f}±{g['driving_score']['std']:.1f}"
-        rows.append(f"{task:14s} {g['n_episodes']:8d} {ps:>16s} {rc:>16s} {ds:>16s} {g['infractions_per_km']:7.2f}")
+        rows.append(f"{task:{w}s} {g['n_episodes']:8d} {ps:>16s} {rc:>16s} {ds:>16s} {g['infractions_per_km']:7.2f}")
     return "\n".join(rows)
 
 

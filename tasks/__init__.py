@@ -67,8 +67,9 @@ class TaskConfig:
     protocol: str = "paper"
     """paper: every infraction ends the episode; leaderboard: CARLA's rules, only route deviation,
     blocking, timeout and divergence end it."""
-    brake: bool = False
-    """A third action, brake in [0, 1]."""
+    brake: bool | None = None
+    """A third action, brake in [0, 1]; None: on when the town has traffic or traffic lights (stopping
+    for a red light or a queue by coasting takes a block), off in the paper's empty town."""
     infraction_config: InfractionConfig = InfractionConfig()
     """Thresholds of the infraction monitor (lane invasion, blocking, timeout...)."""
     quality: RenderQuality = RenderQuality()
@@ -101,6 +102,8 @@ class TaskConfig:
             raise UsageError(f"restart_back_off must be a finite number of metres >= 0, got {self.restart_back_off!r}")
         if not isinstance(self.traffic, (int, np.integer)) or isinstance(self.traffic, bool) or self.traffic < 0:
             raise UsageError(f"traffic must be a number of vehicles >= 0, got {self.traffic!r}")
+        if self.brake is not None and not isinstance(self.brake, bool):
+            raise UsageError(f"brake must be True, False or None (on with traffic or lights), got {self.brake!r}")
         if self.lights is not None and not isinstance(self.lights, bool):
             raise UsageError(f"lights must be True, False or None (on with traffic), got {self.lights!r}")
         from mjdrive.lighting import LIGHTINGS
@@ -127,6 +130,11 @@ class TaskConfig:
         """Whether the town has traffic lights (`lights`, or traffic when it is None)."""
         return self.traffic > 0 if self.lights is None else bool(self.lights)
 
+    @property
+    def has_brake(self) -> bool:
+        """Whether the task has the brake action (`brake`, or traffic or lights when it is None)."""
+        return (self.traffic > 0 or self.signals) if self.brake is None else self.brake
+
     def camera_config(self) -> CameraConfig | None:
         if self.cameras is False or self.cameras is None:
             return None
@@ -143,11 +151,26 @@ def road_network(town: str = DOMAIN) -> RoadNetwork:
 
 
 
-def make_task_environment(route_or_fn, seed=None, config: TaskConfig = TaskConfig(), town: str = DOMAIN):
-    """A RouteEnvironment following one route, or a route drawn per episode by route_fn(random_state)."""
+def check_seed(seed):
+    """A task's seed: a whole number in [0, 2**32) or None (numpy's RandomState range); a
+    numpy RandomState is taken as it is, as dm_control's `random=` does."""
+    if seed is None or isinstance(seed, np.random.RandomState):
+        return seed
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
+        raise UsageError(f"seed must be a whole number from 0 to 2**32 - 1, or None (a fresh random state), "
+                         f"got {seed!r}")
+    return int(seed)
+
+
+def make_task_environment(route_or_fn, seed=None, config: TaskConfig = TaskConfig(), town: str = DOMAIN,
+                          name: str | None = None):
+    """A RouteEnvironment following one route, or a route drawn per episode by route_fn(random_state);
+    `name` (the task's registered name) is recorded in its snapshots."""
     from mjdrive.tasks.route_following import PROTOCOLS, RouteTask, make_environment
 
     from mjdrive.traffic import Traffic
+
+    seed = check_seed(seed)
 
     cam = config.camera_config()
     net = road_network(town)
@@ -157,10 +180,11 @@ def make_task_environment(route_or_fn, seed=None, config: TaskConfig = TaskConfi
     render_xml = world_xml(net.spec, geometry, config.quality, town, True, *extras)
     traffic = Traffic(net, config.traffic, config.signals) if config.traffic or config.signals else None
     kwargs = dict(cameras=cam, mode=config.mode, restart_back_off=config.restart_back_off,
-                  restart_after_completion=config.restart_after_completion, brake=config.brake, infraction_config=config.infraction_config,
+                  restart_after_completion=config.restart_after_completion, brake=config.has_brake,
+                  infraction_config=config.infraction_config,
                   random=seed, end_on=PROTOCOLS[config.protocol], render_xml=render_xml,
                   full_model=config.full_model, traffic=traffic,
-                  lighting=config.lighting)
+                  lighting=config.lighting, name=name, town=town)
     if callable(route_or_fn):
         task = RouteTask(net, route_fn=route_or_fn, **kwargs)
     else:
@@ -174,13 +198,21 @@ SUITE = containers.TaggedTasks()
 @SUITE.add("paper")
 def short_route(seed=None, config: TaskConfig | None = None, town: str = DOMAIN, **options):
     """The paper's short route: the first 100 m of the long route, one right turn, 80 dense points."""
-    return make_task_environment(_short_route(road_network(town)), seed, TaskConfig.make(config, **options), town)
+    return _short_route_env(seed, TaskConfig.make(config, **options), town, "short_route")
+
+
+def _short_route_env(seed, config: TaskConfig, town: str, name: str):
+    return make_task_environment(_short_route(road_network(town)), seed, config, town, name)
 
 
 @SUITE.add("paper")
 def long_route(seed=None, config: TaskConfig | None = None, town: str = DOMAIN, **options):
     """The paper's long route: 2.5 km, four turns (left, left, right, right), 760 dense points."""
-    return make_task_environment(_long_route(road_network(town)), seed, TaskConfig.make(config, **options), town)
+    return _long_route_env(seed, TaskConfig.make(config, **options), town, "long_route")
+
+
+def _long_route_env(seed, config: TaskConfig, town: str, name: str):
+    return make_task_environment(_long_route(road_network(town)), seed, config, town, name)
 
 
 @SUITE.add("generalisation")
@@ -188,7 +220,10 @@ def random_route(seed=None, config: TaskConfig | None = None, town: str = DOMAIN
     """A new random route (200-800 m, at least one turn) each episode: training seeds are drawn
     from [0, 1e6) with the task's random state, `split="eval"` cycles through the 20 held-out
     EVAL_SEEDS; `route_seed` fixes one route."""
-    config = TaskConfig.make(config, **options)
+    return _random_route_env(seed, TaskConfig.make(config, **options), town, "random_route")
+
+
+def _random_route_env(seed, config: TaskConfig, town: str, name: str):
     net = road_network(town)
     counter = iter(range(10**9))
 
@@ -201,7 +236,7 @@ def random_route(seed=None, config: TaskConfig | None = None, town: str = DOMAIN
             route = EVAL_SEEDS[next(counter) % len(EVAL_SEEDS)]
         return _random_route(net, route)
 
-    return make_task_environment(route_fn, seed, config, town)
+    return make_task_environment(route_fn, seed, config, town, name)
 
 
 # The traffic tasks: the same routes in a town with 20 other vehicles and traffic lights (CARLA's
@@ -227,19 +262,19 @@ def _traffic_config(config: TaskConfig | None, options: dict) -> TaskConfig:
 @SUITE.add("traffic")
 def short_route_traffic(seed=None, config: TaskConfig | None = None, town: str = DOMAIN, **options):
     """The short route with traffic (20 vehicles, traffic lights, brake on)."""
-    return short_route(seed, _traffic_config(config, options), town)
+    return _short_route_env(seed, _traffic_config(config, options), town, "short_route_traffic")
 
 
 @SUITE.add("traffic")
 def long_route_traffic(seed=None, config: TaskConfig | None = None, town: str = DOMAIN, **options):
     """The long route with traffic (20 vehicles, traffic lights, brake on)."""
-    return long_route(seed, _traffic_config(config, options), town)
+    return _long_route_env(seed, _traffic_config(config, options), town, "long_route_traffic")
 
 
 @SUITE.add("traffic", "generalisation")
 def random_route_traffic(seed=None, config: TaskConfig | None = None, town: str = DOMAIN, **options):
     """Random routes with traffic (20 vehicles, traffic lights, brake on)."""
-    return random_route(seed, _traffic_config(config, options), town)
+    return _random_route_env(seed, _traffic_config(config, options), town, "random_route_traffic")
 
 
 TASK_NAMES = tuple(SUITE)
@@ -252,8 +287,8 @@ def load(domain_or_task: str, task_name: str | None = None, *, seed=None, config
          task_kwargs: dict | None = None, **options):
     """A dm_env environment: `load(domain, task)` as dm_control's suite, or `load(task)`.
 
-    seed: the task's random state (training starts, random route draws); config / options /
-    task_kwargs: TaskConfig's fields (see its docstrings)."""
+    seed: the task's random state (training starts, random route draws): a whole number in
+    [0, 2**32) or None; config / options / task_kwargs: TaskConfig's fields (see its docstrings)."""
     if task_name is None:
         domain, name = DOMAIN, domain_or_task
     else:
@@ -270,6 +305,7 @@ def load(domain_or_task: str, task_name: str | None = None, *, seed=None, config
         raise UnknownNameError(f"task {name!r} is laid out in {', '.join(TASK_DOMAINS[name])} only, not in "
                                f"{domain!r}; tasks of {domain}: "
                                f"{', '.join(t for d, t in ALL_TASKS if d == domain)}")
+    check_seed(seed)
     return factory(seed=seed, config=config, town=domain, **{**(task_kwargs or {}), **options})
 
 

@@ -74,12 +74,15 @@ class RouteTask(base.Task):
                  mode: str = EVALUATION, brake: bool = False,
                  infraction_config: InfractionConfig = InfractionConfig(), end_on=END_ON_ANY, random=None,
                  render_xml: str | None = None, full_model: bool = False, traffic=None, lighting=None,
-                 restart_back_off: float = 0.0, restart_after_completion: str = "random"):
+                 restart_back_off: float = 0.0, restart_after_completion: str = "random", name: str | None = None,
+                 town: str | None = None):
         if mode not in (EVALUATION, TRAINING):
             raise UsageError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
         if (route is None) == (route_fn is None):
             raise UsageError("give exactly one of route and route_fn")
         super().__init__(random=random)
+        self.name = name  # the registered task name and the town, recorded in snapshots (None: unnamed)
+        self.town = town
         self.network = network
         self.render_xml = render_xml
         self.full_model = full_model  # the stepped model is the render model: no mirror needed
@@ -313,8 +316,10 @@ class RouteTask(base.Task):
 
     # -- snapshots -----------------------------------------------------------------------------
     def get_state(self) -> dict:
-        """Everything the current episode changed in the task (picklable; the physics apart)."""
+        """Everything the current episode changed in the task (picklable; the physics apart), and
+        the task's name and town, which set_state checks."""
         state = {k: copy.deepcopy(getattr(self, k)) for k in _EPISODE_FIELDS if hasattr(self, k)}
+        state["task_name"], state["town"] = self.name, self.town
         state["tracker"] = (self.tracker.crossed, self.tracker.s, self.tracker.lateral)
         state["monitor"] = self.monitor.state
         state["random"] = self.random.get_state()
@@ -322,7 +327,22 @@ class RouteTask(base.Task):
             state["traffic"] = self.traffic.get_state()
         return state
 
+    def check_snapshot(self, state: dict) -> None:
+        """Refuse a snapshot of another task or town (a snapshot from before these were recorded,
+        or of an unnamed task, is taken as it is)."""
+        theirs = (state.get("task_name"), state.get("town"))
+        ours = (self.name, self.town)
+        if None not in theirs and None not in ours and theirs != ours:
+            raise StateError(f"this snapshot is of task {theirs[0]!r} in {theirs[1]}, and this environment is "
+                             f"task {ours[0]!r} in {ours[1]}; restore it into an environment made with "
+                             f"mjdrive.tasks.load({theirs[1]!r}, {theirs[0]!r})")
+        if (self.traffic is None) != ("traffic" not in state):
+            has = "has" if "traffic" in state else "has no"
+            raise StateError(f"this snapshot {has} traffic and this environment {'has none' if self.traffic is None else 'has'}; "
+                             f"restore it into an environment of the same task and traffic")
+
     def set_state(self, state: dict):
+        self.check_snapshot(state)
         state = _from_older_snapshot(state)
         if state["route"] is not self.route:
             self._set_route(state["route"])
@@ -395,10 +415,14 @@ class RouteEnvironment(control.Environment):
                 "step_count": self._step_count}
 
     def set_state(self, state: dict) -> dm_env.TimeStep:
-        """Restore a snapshot of get_state (of an environment of the same task); returns the
-        observation at that state as a MID step (FIRST when the snapshot was at a reset)."""
+        """Restore a snapshot of get_state (of an environment of the same task and town: another
+        is refused with StateError); returns the observation at that state as a MID step (FIRST
+        when the snapshot was at a reset)."""
         import mujoco
 
+        if not isinstance(state, dict) or not isinstance(state.get("task"), dict) or "physics" not in state:
+            raise StateError("set_state takes a snapshot from env.get_state() (a dict with 'physics' and 'task')")
+        self._task.check_snapshot(state["task"])  # before the physics is touched
         if self._task.world is None:
             self.reset()
         m, d = self._physics.model.ptr, self._physics.data.ptr

@@ -31,3 +31,16 @@ def test_expert_completes_held_out_random_routes():
     env = mjdrive.tasks.load("random_route", cameras=False, split="eval")
     completed = sum(drive(env, k).status == "completed" for k in range(len(EVAL_SEEDS)))
     assert completed >= 0.95 * len(EVAL_SEEDS)
+
+
+def test_the_expert_stops_at_red_lights_in_a_town_given_traffic_without_naming_the_brake():
+    """traffic=20 alone used to keep brake=False: the expert, unable to stop in time by coasting,
+    ran a red light on 2 of these 3 seeds. Traffic (or lights) now brings the brake action."""
+    from mjdrive.infractions import RED_LIGHT
+
+    for seed in range(3):
+        env = mjdrive.tasks.load("short_route", seed=seed, cameras=False, traffic=20)
+        assert env.task.brake
+        run_expert_episode(env, Expert(env, seed=seed))
+        assert not [f for f in env.task.infractions if f.kind == RED_LIGHT], (seed, env.task.infractions)
+        assert env.task.status == "completed", (seed, env.task.status)

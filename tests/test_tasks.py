@@ -247,3 +247,58 @@ def test_timeout_and_blocked_are_truncations_collisions_and_invasions_terminatio
         ts = crash.step(np.array([0.6, 0.8]))
     assert crash.task.status.startswith("failed:") and ts.discount == 0.0
     assert crash.task.infractions[0].kind in ("lane_invasion", "collision_layout", "off_road")
+
+
+def test_a_snapshot_of_another_task_or_town_is_refused_naming_both():
+    """A short-route snapshot used to turn a town02 environment into a car outside the town."""
+    from mjdrive.errors import StateError
+
+    short = mjdrive.tasks.load("short_route", seed=0, cameras=False)
+    short.reset()
+    short.step(np.array([0.0, 0.5]))
+    state = short.get_state()
+    assert (state["task"]["task_name"], state["task"]["town"]) == ("short_route", "town01")
+    town02 = mjdrive.tasks.load("town02", "random_route", seed=0, cameras=False)
+    town02.reset()
+    before = town02.get_state()
+    with pytest.raises(StateError, match=r"task 'short_route' in town01.*task 'random_route' in town02"):
+        town02.set_state(state)
+    assert np.array_equal(town02.get_state()["physics"], before["physics"])  # refused before any change
+    with pytest.raises(StateError, match="'short_route' in town01.*'long_route' in town01"):
+        mjdrive.tasks.load("long_route", cameras=False).set_state(state)
+    with pytest.raises(StateError, match="'short_route_traffic' in town01"):
+        mjdrive.tasks.load("short_route", cameras=False).set_state(_snapshot("short_route_traffic"))
+    # a snapshot from before the name and town were recorded (saved checkpoints) still loads
+    old = {**state, "task": {k: v for k, v in state["task"].items() if k not in ("task_name", "town")}}
+    again = mjdrive.tasks.load("short_route", seed=5, cameras=False)
+    again.set_state(old)
+    a = np.array([0.1, 0.6])
+    assert np.array_equal(again.step(a).observation["target"], short.step(a).observation["target"])
+
+
+def _snapshot(name):
+    env = mjdrive.tasks.load(name, seed=0, cameras=False)
+    env.reset()
+    return env.get_state()
+
+
+@pytest.mark.parametrize("seed", ["abc", 1.5, True, -1, 2**32])
+def test_a_bad_seed_is_refused_with_one_clear_message(seed):
+    from mjdrive.errors import UsageError
+
+    with pytest.raises(UsageError, match=r"seed must be a whole number from 0 to 2\*\*32 - 1, or None.*got"):
+        mjdrive.tasks.load("short_route", seed=seed, cameras=False)
+    with pytest.raises(UsageError, match="seed must be"):
+        mjdrive.tasks.short_route(seed=seed, cameras=False)  # the factories check it too
+
+
+def test_traffic_or_lights_bring_the_brake_unless_told_otherwise():
+    def actions(**kw):
+        return mjdrive.tasks.load("short_route", cameras=False, **kw).action_spec().shape[0]
+
+    assert actions() == 2  # the paper's empty town: [steer, throttle]
+    assert actions(traffic=20) == actions(lights=True) == actions(traffic=3, lights=False) == 3
+    assert actions(traffic=20, brake=False) == 2
+    assert mjdrive.tasks.load("short_route_traffic", cameras=False, brake=False).action_spec().shape[0] == 2
+    with pytest.raises(ValueError, match="brake must be True, False or None"):
+        mjdrive.tasks.load("short_route", brake="yes")
