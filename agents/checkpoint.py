@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 import mjdrive
+from mjdrive import atomic
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.errors import MissingFileError, UsageError
 
@@ -49,12 +50,11 @@ def _numpy_dtype_classes() -> list:
 
 
 def save_checkpoint(path, payload: dict) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": FORMAT, "version": VERSION, "mjdrive_version": mjdrive.__version__, **payload}, tmp)
-    os.replace(tmp, path)
-    return path
+    def write(tmp):
+        with open(tmp, "wb") as f:  # a Python file: a failed write surfaces as its OSError
+            torch.save({"format": FORMAT, "version": VERSION, "mjdrive_version": mjdrive.__version__, **payload}, f)
+
+    return atomic.replace_with(path, write, kept=f"the {Path(path).name} written before, if any, is kept")
 
 
 def settings_difference(saved: dict, now: dict, keys) -> list[str]:
@@ -68,8 +68,6 @@ def settings_difference(saved: dict, now: dict, keys) -> list[str]:
 def write_log(path, log: list[dict]) -> None:
     """The whole JSONL log from the checkpoint's copy, atomically, so log.jsonl and last.pt agree
     even after a kill between the two writes (a resume rewrites it from last.pt)."""
-    from mjdrive import atomic
-
     atomic.write_text(path, "".join(atomic.dumps_strict(e) + "\n" for e in log))
 
 

@@ -8,11 +8,12 @@ target so that the rename never crosses file systems.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
 from pathlib import Path
-from mjdrive.errors import UsageError
+from mjdrive.errors import DiskFullError, UsageError
 
 LOCK_NAME = ".mjdrive.lock"
 
@@ -23,20 +24,59 @@ def temp_path(path) -> Path:
     return path.with_name(f".{path.name}.{os.getpid()}.tmp")
 
 
-def write_bytes(path, data: bytes) -> Path:
+def is_disk_full(exc: BaseException | None) -> bool:
+    """A full file system (or quota), here or in what the exception was raised while handling
+    (torch and h5py wrap the OSError of a failed write in errors of their own)."""
+    while exc is not None:
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def mount_point(path) -> Path:
+    """The mount point of the file system that holds (or would hold) `path`."""
+    p = Path(os.path.abspath(path))
+    while not p.exists():
+        p = p.parent
+    while not os.path.ismount(p):
+        p = p.parent
+    return p
+
+
+def disk_full(path, kept: str = "the last complete file, if any, is kept") -> DiskFullError:
+    """The one message for a full file system: which one, which file, what is left as it was."""
+    return DiskFullError(errno.ENOSPC, f"no space left on the file system at {mount_point(path)} while writing "
+                                       f"{path}; the partial file was removed and {kept}; free space there or "
+                                       "write elsewhere, then run the same command again")
+
+
+def replace_with(path, write, kept: str = "the last complete file, if any, is kept") -> Path:
+    """`write(tmp)` into a temporary beside `path`, then rename it over `path`. On any failure the
+    temporary goes and `path` is left as it was; a full disk is named (DiskFullError), with
+    `kept` saying what is left of the work."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temp_path(path)
     try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if is_disk_full(exc):
+            raise disk_full(path, kept) from exc
+        raise
+    return path
+
+
+def write_bytes(path, data: bytes) -> Path:
+    def write(tmp):
         with open(tmp, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+
+    return replace_with(path, write)
 
 
 def write_text(path, text: str) -> Path:

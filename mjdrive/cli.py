@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -16,9 +15,9 @@ from mjdrive.cli_types import camera_dim
 def _save_png(path: Path, image) -> None:
     from PIL import Image
 
-    tmp = path.with_suffix(".tmp.png")
-    Image.fromarray(image).save(tmp)
-    os.replace(tmp, path)
+    from mjdrive import atomic
+
+    atomic.replace_with(path, lambda tmp: Image.fromarray(image).save(tmp, format="PNG"))
 
 
 def cmd_snapshot(args) -> int:
@@ -133,6 +132,7 @@ RESUME = {"reproduce": "run the same command again to resume", "train": "run the
 
 
 def main(argv=None) -> int:
+    from mjdrive.atomic import is_disk_full
     from mjdrive.errors import MjdriveError
     from mjdrive.interrupt import sigterm_raises, stop_signal
 
@@ -148,6 +148,11 @@ def main(argv=None) -> int:
                 return 128 + signum
             if isinstance(exc, MjdriveError):  # ours: the message names the fix
                 print(f"mjdrive {args.command}: error: {exc}", file=sys.stderr)
+                return 2
+            if is_disk_full(exc):  # a write outside mjdrive's own file helpers
+                where = getattr(exc, "filename", None) or "its output"
+                print(f"mjdrive {args.command}: error: no space left on the device while writing {where}; "
+                      "free space there or write elsewhere, then run the same command again", file=sys.stderr)
                 return 2
             raise  # anything else is a bug and shows its traceback
 

@@ -63,6 +63,7 @@ from pathlib import Path
 import numpy as np
 
 import mjdrive
+from mjdrive import atomic
 from mjdrive.atomic import check_output_file
 from mjdrive.errors import MissingFileError, UsageError
 
@@ -242,7 +243,8 @@ class DatasetWriter:
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.f = h5py.File(self.partial, "w")
+        self._file = _WriteGuard(self.partial)
+        self.f = h5py.File(self._file, "w")
         self.f.attrs.update(format=FORMAT, format_version=VERSION if codec != "gzip" else 1, task=task,
                             complete=False, mjdrive_version=mjdrive.__version__,
                             town_spec=json.dumps(town_spec.to_dict()),
@@ -320,6 +322,11 @@ class DatasetWriter:
         self.episodes.append(dict(start=self.n, length=n, seed=seed, paper_score=paper_score,
                                   infractions=infractions))
         self.n += n
+        self._check_written()
+
+    def _check_written(self):
+        if self._file.error is not None:
+            raise atomic.disk_full(self.path) if atomic.is_disk_full(self._file.error) else self._file.error
 
     def close(self):
         """Finish the file and move it under its final name."""
@@ -335,19 +342,69 @@ class DatasetWriter:
         if self.checksums:
             f.attrs["checksums"] = CHECKSUMS
             f.flush()  # the chunks' checksums are read from the file
+            self._check_written()
             arrays = {name: f[name][()] for name in dataset_names(f) if name != CAMERAS}
             f.attrs["fingerprint"] = content_fingerprint(f, arrays, self.partial)
         else:
             _hash_identity(self._hash, f.attrs, table)
             f.attrs["fingerprint"] = "sha256:" + self._hash.hexdigest()
         f.close()
+        self._file.close()
+        self._check_written()
         os.replace(self.partial, self.path)
 
     def abort(self):
         try:
             self.f.close()
+            self._file.close()
         finally:
             self.partial.unlink(missing_ok=True)
+
+
+class _WriteGuard:
+    """The file HDF5 writes through (h5py's fileobj driver). HDF5 cannot recover from a failed
+    write: the file stays dirty and the library crashes the process at exit (SIGSEGV) while
+    flushing it again. So the first failed write (a full disk) is kept in `error` and every write
+    reports success; HDF5 then closes cleanly and the writer raises `error`, removing the file."""
+
+    def __init__(self, path):
+        self.raw = open(path, "w+b", buffering=0)  # unbuffered: a failed write fails here, not later
+        self.error: OSError | None = None
+
+    def write(self, data) -> int:
+        view = memoryview(data).cast("B")
+        done = 0
+        while self.error is None and done < len(view):
+            try:
+                done += self.raw.write(view[done:])
+            except OSError as exc:
+                self.error = exc
+        return len(view)
+
+    def read(self, n=-1):
+        return self.raw.read(n)
+
+    def readinto(self, buffer):
+        return self.raw.readinto(buffer)
+
+    def seek(self, offset, whence=0):
+        return self.raw.seek(offset, whence)
+
+    def tell(self):
+        return self.raw.tell()
+
+    def truncate(self, size=None):
+        try:
+            return self.raw.truncate(size)
+        except OSError as exc:
+            self.error = self.error or exc
+            return self.raw.tell() if size is None else size
+
+    def flush(self):
+        pass  # unbuffered
+
+    def close(self):
+        self.raw.close()
 
 
 def check_codec(codec: str | None, quality: int = DEFAULT_QUALITY) -> None:

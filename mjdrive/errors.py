@@ -35,6 +35,13 @@ class StateError(MjdriveError, RuntimeError):
     """An operation asked at the wrong time, or a run that cannot go on (the message says why)."""
 
 
+class DiskFullError(MjdriveError, OSError):
+    """The file system ran out of space mid-write; the partial file is gone, the last good one kept."""
+
+    def __str__(self):  # the message alone, without OSError's "[Errno 28]"
+        return str(self.strerror)
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised the way Ctrl-C is, so that `finally` blocks (stage timings, actor shutdown,
     temporary files) run before the process ends; the default SIGTERM action skips them."""

@@ -407,10 +407,9 @@ def save_figure(fig, path) -> Path:
     """Save a matplotlib figure atomically (temp file + rename) and close it."""
     import matplotlib.pyplot as plt
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    from mjdrive import atomic
+
+    try:
+        return atomic.replace_with(path, lambda tmp: fig.savefig(tmp, format="png"))
+    finally:
+        plt.close(fig)
