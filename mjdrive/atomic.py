@@ -97,8 +97,20 @@ def _check_writable_ancestor(path: Path, start: Path, option: str) -> None:
     existing = next((p for p in (start, *start.parents) if p.exists()), None)
     if existing is not None and not existing.is_dir():
         raise UsageError(f"{option} {path}: {existing} is a file, not a folder; choose another path")
-    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
-        raise UsageError(f"{option} {path}: cannot write in {existing} (permission denied); choose another path")
+    if existing is None:
+        return
+    # os.access answers for permissions only: root is told yes under /proc or on a read-only
+    # mount, and a full disk says nothing, so a file is made there (and removed)
+    probe = existing / f".mjdrive-probe.{os.getpid()}"
+    try:
+        with open(probe, "x") as f:
+            f.write("probe")
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: cannot write there ({exc.strerror or exc} in {existing}); "
+                         "choose another path") from None
+    finally:
+        with contextlib.suppress(OSError):
+            probe.unlink()
 
 
 def check_output_file(path, option: str = "--out") -> Path:

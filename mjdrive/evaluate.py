@@ -614,7 +614,7 @@ def run_plan(agent, results: dict, plan, *, total: int, out=None, logger=None, p
 
     name = agent_name(agent)
     if out is not None:
-        probe_output_dir(out)  # before any work: a folder that only looks writable is found now
+        check_output_dir(out)  # before any work: a folder that only looks writable is found now
     notes: set = set()
     state = {"task": (results["tasks"] or [None])[0], "k": 0}
 
@@ -679,27 +679,6 @@ def unfinished_error(agent: str, task, episode: int, done: int) -> dict:
             "message": f"unfinished: evaluation process {os.getpid()} wrote this after {done} finished episode(s); "
                        f"if that process is no longer running it ended before finishing (killed, or its "
                        f"process exited): rerun with --resume to finish", "log": None}
-
-
-def probe_output_dir(out) -> Path:
-    """Create (and remove) a file in the output folder, creating the folder if needed, so that a
-    folder that cannot be written is refused before any work, even where os.access says yes
-    (root under /proc, a read-only mount, a full disk)."""
-    out = Path(out)
-    made = [p for p in (out, *out.parents) if not p.exists()]
-    probe = out / f".mjdrive-probe.{os.getpid()}"
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with open(probe, "x") as f:
-            f.write("probe")
-        probe.unlink()
-    except OSError as exc:
-        raise UsageError(f"--out {out}: cannot write there ({exc.strerror or exc}); choose another folder") from None
-    finally:
-        for p in made:  # leave no trace: the results create it again
-            with contextlib.suppress(OSError):
-                p.rmdir()
-    return out
 
 
 def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool = False, logger=None,

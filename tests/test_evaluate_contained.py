@@ -209,12 +209,13 @@ def test_an_out_folder_that_cannot_be_created_is_refused_before_any_episode(tmp_
 
 
 def test_the_probe_leaves_no_trace(tmp_path):
-    from mjdrive.evaluate import probe_output_dir
+    from mjdrive.atomic import check_output_dir, check_output_file
 
-    probe_output_dir(tmp_path / "a" / "b")
+    check_output_dir(tmp_path / "a" / "b")
+    check_output_file(tmp_path / "a" / "data.h5")
     assert list(tmp_path.iterdir()) == []
     (tmp_path / "c").mkdir()
-    probe_output_dir(tmp_path / "c")
+    check_output_dir(tmp_path / "c")
     assert list((tmp_path / "c").iterdir()) == []
 
 

@@ -78,3 +78,16 @@ def test_help_works_without_rendering(tmp_path):
         res = subprocess.run([sys.executable, "-m", "mjdrive.cli", "--help"], capture_output=True, text=True,
                              env={**os.environ, "MUJOCO_GL": gl}, timeout=120)
         assert res.returncode == 0 and "usage: mjdrive" in res.stdout, res.stderr[-2000:]
+
+
+@pytest.mark.skipif(__import__("os").geteuid() != 0, reason="os.access only says yes under /proc as root")
+@pytest.mark.parametrize("argv", [
+    ("record", "--no-cameras", "--episodes", "1", "--out", "/proc/mjdrive-cannot-write/data.h5"),
+    ("train", "ppo", "--preset", "state", "--actors", "1", "--out", "/proc/mjdrive-cannot-write/run"),
+    ("train", "bc", "--dataset", "d.h5", "--out", "/proc/mjdrive-cannot-write/bc"),
+])
+def test_an_output_that_only_looks_writable_is_refused_before_any_work(capsys, argv):
+    """os.access says yes to root under /proc; a file made there says no, before the first episode."""
+    assert main(list(argv)) == 2
+    err = capsys.readouterr().err
+    assert "cannot write there" in err and "/proc" in err and "Traceback" not in err
