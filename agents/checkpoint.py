@@ -2,12 +2,13 @@
 
 A checkpoint is a torch file holding a dict: format "mjdrive-agent" v1, kind ("bc", "ppo",
 "gail", "bcgail"), the training config, camera config (None for a state-only policy),
-observation spec, mjdrive version, the policy's state_dict and (for resuming) optimizer state,
-progress and log; the learners add the critic, normalisers, rng states and actor snapshots. Writes are atomic (temp file + rename).
+observation spec, the versions of mjdrive, MuJoCo, dm_control and torch it was trained on, the
+policy's state_dict and (for resuming) optimizer state, progress and log; the learners add the
+critic, normalisers, rng states and actor snapshots. Writes are atomic (temp file + rename).
 
 Checkpoints come from other people (leaderboards are made of them), and unpickling an arbitrary
 file can run code, so reading one unpickles only torch's plain types plus the few classes listed
-in SAFE_GLOBALS, each rebuilt from its fields; a file naming anything else is refused unread.
+in `_safe_globals`, each rebuilt from its fields; a file naming anything else is refused unread.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import mjdrive
 from mjdrive import atomic
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.errors import MissingFileError, UsageError
+from mjdrive.versions import package_versions
 
 FORMAT, VERSION = "mjdrive-agent", 1
 
@@ -52,7 +54,8 @@ def _numpy_dtype_classes() -> list:
 def save_checkpoint(path, payload: dict) -> Path:
     def write(tmp):
         with open(tmp, "wb") as f:  # a Python file: a failed write surfaces as its OSError
-            torch.save({"format": FORMAT, "version": VERSION, "mjdrive_version": mjdrive.__version__, **payload}, f)
+            torch.save({"format": FORMAT, "version": VERSION, "mjdrive_version": mjdrive.__version__,
+                        **package_versions(), **payload}, f)
 
     return atomic.replace_with(path, write, kept=f"the {Path(path).name} written before, if any, is kept")
 

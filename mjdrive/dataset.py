@@ -23,7 +23,9 @@ Layout of a dataset file (format "mjdrive-demos", version 2), N samples in E epi
     /episodes/start (E,) int64, /episodes/length (E,), /episodes/seed (E,), /episodes/paper_score (E,)
     /checksums/observations/cameras (ceil(N / 8), 32) uint8: the sha256 of each stored JPEG entry
     attrs: format, format_version, task, town_spec, camera_config, expert_config (JSON),
-           mjdrive_version, n_episodes, n_samples, infractions (JSON list per episode), complete,
+           mjdrive_version, mujoco_version, dm_control_version, torch_version ("" when not
+           installed; files before these have none), n_episodes, n_samples, infractions (JSON
+           list per episode), complete,
            checksums ("fletcher32+sha256"), fingerprint ("sha256:<hex>", `content_fingerprint`)
 
 Every chunk is verified when it is read: HDF5's fletcher32 filter is on every array (checked
@@ -66,6 +68,7 @@ import mjdrive
 from mjdrive import atomic
 from mjdrive.atomic import check_output_file
 from mjdrive.errors import MissingFileError, UsageError
+from mjdrive.versions import package_versions
 
 FORMAT, VERSION = "mjdrive-demos", 2
 READABLE_VERSIONS = (1, 2)
@@ -247,6 +250,7 @@ class DatasetWriter:
         self.f = h5py.File(self._file, "w")
         self.f.attrs.update(format=FORMAT, format_version=VERSION if codec != "gzip" else 1, task=task,
                             complete=False, mjdrive_version=mjdrive.__version__,
+                            **{k: v or "" for k, v in package_versions().items()},  # "": not installed
                             town_spec=json.dumps(town_spec.to_dict()),
                             camera_config=json.dumps(camera_config.to_dict() if cameras else None),
                             expert_config=json.dumps(dataclasses.asdict(expert_config)))

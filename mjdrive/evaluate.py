@@ -68,6 +68,7 @@ import numpy as np
 import mjdrive
 from mjdrive import atomic
 from mjdrive.atomic import check_output_dir
+from mjdrive.versions import package_versions
 from mjdrive.scoring import infractions_per_km_of, score_episode
 from mjdrive.errors import MjdriveError, UsageError
 
@@ -532,25 +533,6 @@ def _resume_from(path: Path, fresh: dict, same=None) -> dict:
                          f"rerun with the same settings, or use another --out")
     fresh["episodes"] = [e for e in old["episodes"]]
     return fresh
-
-
-# results.json key -> distribution whose installed version it records
-VERSIONED = {"mujoco_version": "mujoco", "dm_control_version": "dm-control", "torch_version": "torch"}
-
-
-def package_versions() -> dict:
-    """The installed versions of the simulator's and the agents' libraries, from their
-    distributions' metadata (nothing is imported: mjdrive stays free of torch); None when one
-    is not installed."""
-    from importlib import metadata
-
-    out = {}
-    for key, dist in VERSIONED.items():
-        try:
-            out[key] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            out[key] = None
-    return out
 
 
 def new_results(agent, *, tasks, episodes: int, seed: int, stochastic: bool, protocol: str) -> dict:
