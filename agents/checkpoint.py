@@ -105,14 +105,16 @@ def _unsafe_names(path) -> str:
     return ", ".join(n for n in names if n not in allowed)
 
 
-def policy_from_checkpoint(data: dict, device="cpu") -> PolicyNetwork:
+def policy_from_checkpoint(data: dict, device="cpu", readout: str | None = None) -> PolicyNetwork:
+    """The checkpoint's policy; `readout` overrides the deterministic action it was trained with."""
     cam, cfg = data["camera"], data["config"]
     height, width = (cam["height"], cam["width"]) if cam else (None, None)
     # checkpoints from before these options were trained with what they now name
     net = PolicyNetwork(height, width, hidden=cfg["hidden"], log_std=tuple(cfg["log_std"]),
                         learn_log_std=bool(cfg.get("learn_log_std", False)),
                         value_head=cfg.get("value_head", "shared"),
-                        target_encoding=cfg.get("target_encoding", "linear"))
+                        target_encoding=cfg.get("target_encoding", "linear"),
+                        readout=readout or cfg.get("readout", "mean"))
     net.load_state_dict(data["policy"])
     return net.to(device).eval()
 
@@ -120,14 +122,16 @@ def policy_from_checkpoint(data: dict, device="cpu") -> PolicyNetwork:
 class CheckpointAgent:
     """Agent protocol (setup / reset / act) over a trained policy checkpoint."""
 
-    def __init__(self, path, device: str = "cpu"):
+    def __init__(self, path, device: str = "cpu", readout: str | None = None):
         self.path = Path(path)
         self.data = load_checkpoint(path, device)
         self.device = device
-        self.policy = policy_from_checkpoint(self.data, device)
+        self.policy = policy_from_checkpoint(self.data, device, readout)
         cam = self.data["camera"]
         self.camera_size = (cam["width"], cam["height"]) if cam else None  # None: a state-only policy
         self.name = f"{self.data.get('kind', 'agent')}:{self.path.parent.name}/{self.path.stem}"
+        if readout is not None and readout != self.data["config"].get("readout", "mean"):
+            self.name += f" ({readout} readout)"
         self.stochastic = False
         self.generator = torch.Generator().manual_seed(0)
 

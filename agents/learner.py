@@ -155,7 +155,8 @@ def make_actors(config: PPOConfig, specs: list[ActorSpec]) -> ActorGroup:
 
 def make_policy(config: PPOConfig, height, width) -> PolicyNetwork:
     return PolicyNetwork(height, width, config.hidden, config.log_std, learn_log_std=config.learn_log_std,
-                         value_head=config.value_head, target_encoding=config.target_encoding)
+                         value_head=config.value_head, target_encoding=config.target_encoding,
+                         readout=config.readout)
 
 
 def make_critic(config: GAILConfig, height, width, device="cpu") -> Critic:

@@ -24,7 +24,7 @@ import math
 
 import torch
 from torch import nn
-from mjdrive.agents.options import TARGET_ENCODINGS, VALUE_HEADS
+from mjdrive.agents.options import READOUTS, TARGET_ENCODINGS, VALUE_HEADS
 from mjdrive.errors import UsageError
 
 SPEED_SCALE = 10.0  # m/s
@@ -106,17 +106,37 @@ class Encoder(nn.Module):
         return self.features(*self.normalise(obs))
 
 
+# the car clips [steer, throttle] to these (mjdrive/car.py)
+ACTION_LOW, ACTION_HIGH = (-1.0, 0.0), (1.0, 1.0)
+
+
+def expected_clipped(mean: torch.Tensor, std: torch.Tensor, low=ACTION_LOW, high=ACTION_HIGH) -> torch.Tensor:
+    """E[clip(X, low, high)] for X ~ N(mean, std), per dimension: what a clipped Gaussian policy
+    executes on average. Far from the bounds it is the mean; at a bound it is not: a throttle mean
+    of 0 with std 0.135 drives at 0.054 on average, while the mean itself stands still."""
+    low, high = (torch.as_tensor(v, dtype=mean.dtype, device=mean.device) for v in (low, high))
+    std = std.to(mean.dtype).expand_as(mean)
+    a, b = (low - mean) / std, (high - mean) / std
+    cdf = lambda z: 0.5 * (1 + torch.erf(z / math.sqrt(2)))  # noqa: E731
+    pdf = lambda z: torch.exp(-0.5 * z**2) / math.sqrt(2 * math.pi)  # noqa: E731
+    return low * cdf(a) + high * (1 - cdf(b)) + mean * (cdf(b) - cdf(a)) + std * (pdf(a) - pdf(b))
+
+
 class PolicyNetwork(nn.Module):
     """Actor-critic: mean steer (tanh), mean throttle (sigmoid), value; log-std fixed (a buffer,
     the paper) or learned (a parameter, from `log_std`). `value_head="separate"` gives the value
-    its own hidden layer over the encoder's features (for a state-only policy: its own MLP)."""
+    its own hidden layer over the encoder's features (for a state-only policy: its own MLP).
+    `readout`: what the deterministic policy drives (agents/options.py READOUTS)."""
 
     def __init__(self, height: int | None = 144, width: int | None = 256, hidden: int = 512,
                  log_std: tuple[float, float] = (-2.0, -3.2), learn_log_std: bool = False,
-                 value_head: str = "shared", target_encoding: str = "linear"):
+                 value_head: str = "shared", target_encoding: str = "linear", readout: str = "mean"):
         super().__init__()
         if value_head not in VALUE_HEADS:
             raise UsageError(f"value_head must be one of {', '.join(VALUE_HEADS)}, got {value_head!r}")
+        if readout not in READOUTS:
+            raise UsageError(f"readout must be one of {', '.join(READOUTS)}, got {readout!r}")
+        self.readout = readout
         self.encoder = Encoder(height, width, target_encoding)
         n = self.encoder.n_features
         self.separate_value = value_head == "separate"
@@ -154,7 +174,7 @@ class PolicyNetwork(nn.Module):
     def act(self, obs, stochastic: bool = False, generator=None) -> torch.Tensor:
         mean, _ = self(obs)
         if not stochastic:
-            return mean
+            return mean if self.readout == "mean" else expected_clipped(mean, self.log_std.exp())
         return mean + self.log_std.exp() * torch.randn(mean.shape, generator=generator, device=mean.device)
 
 

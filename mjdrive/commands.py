@@ -118,7 +118,7 @@ def cmd_evaluate(args) -> int:
         if previous is not None and not previous.get("complete", True):
             raise UsageError(f"{results_path} holds an incomplete run; continue it with --resume, "
                              f"or use another --out")
-    agent = load_agent(args.agent, act_timeout=args.act_timeout)
+    agent = load_agent(args.agent, act_timeout=args.act_timeout, readout=args.readout)
     logger = _logger(args)
     try:
         if nocrash:
@@ -223,6 +223,11 @@ def add_more_subcommands(sub) -> None:
     p.add_argument("--act-timeout", type=positive_float, default=DEFAULT_ACT_TIMEOUT,
                    help=f"seconds an agent file's act() or reset() may take before the run fails with a timeout "
                         f"(setup() and loading get at least {SETUP_TIMEOUT:g}) [default: {DEFAULT_ACT_TIMEOUT:g}]")
+    from mjdrive.agents.options import READOUTS
+
+    p.add_argument("--readout", choices=READOUTS, default=None,
+                   help="a .pt agent's deterministic action: mean (the Gaussian's mean) or expected (the mean of "
+                        "the clipped action its noise executes) [default: the one it was trained with]")
     _rerun_args(p)
     p.set_defaults(func=cmd_evaluate)
 

@@ -132,10 +132,14 @@ def check_act_timeout(value) -> float:
     return float(value)
 
 
-def load_agent(spec: str, act_timeout: float = DEFAULT_ACT_TIMEOUT, contained: bool = True):
+def load_agent(spec: str, act_timeout: float = DEFAULT_ACT_TIMEOUT, contained: bool = True,
+               readout: str | None = None):
     """'expert', a checkpoint file of mjdrive's agents (.pt), or a Python file with an agent class.
     A Python file's agent runs in its own process (ContainedAgent, with `act_timeout`);
-    `contained=False` runs it in this one (no time limit: for a debugger)."""
+    `contained=False` runs it in this one (no time limit: for a debugger). `readout` overrides a
+    checkpoint's deterministic action (agents/options.py READOUTS)."""
+    if readout is not None and not (spec.endswith((".pt", ".pth"))):
+        raise AgentError(f"--readout applies to .pt checkpoints, not to {spec!r}; leave it out")
     if spec == "expert":
         return ExpertAgent()
     path = Path(spec)
@@ -148,7 +152,7 @@ def load_agent(spec: str, act_timeout: float = DEFAULT_ACT_TIMEOUT, contained: b
     if path.suffix in (".pt", ".pth"):
         from mjdrive.agents.checkpoint import CheckpointAgent
 
-        return _check_protocol(CheckpointAgent(path), str(path))
+        return _check_protocol(CheckpointAgent(path, readout=readout), str(path))
     raise AgentError(f"agent file {path} must be a .py file or a .pt checkpoint")
 
 

@@ -243,3 +243,47 @@ def test_train_help_lists_the_recipe_options(algorithm):
     bad = subprocess.run([sys.executable, "-m", "mjdrive.cli", "train", algorithm, "--out", "/tmp/x",
                           "--value-head", "both"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "invalid choice: 'both'" in bad.stderr
+
+
+@pytest.mark.parametrize("mean, std", [((0.0, 0.5), (0.135, 0.135)), ((0.97, 0.0), (0.135, 0.135)),
+                                       ((-1.3, -0.2), (0.3, 0.04)), ((0.5, 0.02), (0.05, 0.135))])
+def test_the_expected_readout_is_what_the_clipped_gaussian_drives_on_average(mean, std):
+    from mjdrive.agents.networks import ACTION_HIGH, ACTION_LOW, expected_clipped
+
+    mean, std = torch.tensor([mean], dtype=torch.float64), torch.tensor(std, dtype=torch.float64)
+    samples = mean + std * torch.randn((400_000, 2), generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    executed = torch.clamp(samples, torch.tensor(ACTION_LOW, dtype=torch.float64),
+                           torch.tensor(ACTION_HIGH, dtype=torch.float64)).mean(0)
+    assert torch.allclose(expected_clipped(mean, std)[0], executed, atol=1e-3)
+
+
+def test_a_policy_whose_throttle_mean_sits_at_zero_drives_under_the_expected_readout(tmp_path):
+    """The GAIL policies that slow down for the turn push the throttle's mean to the bound and
+    drive on their noise: the mean readout stands still, the expected one drives as sampling
+    does on average. The readout travels in the checkpoint; --readout overrides it; a checkpoint
+    from before the option reads the mean."""
+    from mjdrive.agents.checkpoint import CheckpointAgent, save_checkpoint
+    from mjdrive.agents.networks import PolicyNetwork
+
+    net = PolicyNetwork(None, None, hidden=16, log_std=(-2.0, -2.0), target_encoding="log")
+    with torch.no_grad():
+        net.fc[2].weight.zero_()
+        net.fc[2].bias.copy_(torch.tensor([0.0, -30.0, 0.0]))  # steer 0, throttle sigmoid(-30) ~ 0, value
+    config = dict(GAILConfig(dataset="x", preset="state", hidden=16, log_std=(-2.0, -2.0)).resolved().__dict__)
+    assert config["readout"] == "expected"
+    save_checkpoint(tmp_path / "p.pt", {"kind": "gail", "config": config, "camera": None, "policy": net.state_dict()})
+    old = {k: v for k, v in config.items() if k != "readout"}
+    save_checkpoint(tmp_path / "old.pt", {"kind": "gail", "config": old, "camera": None, "policy": net.state_dict()})
+    env = mjdrive.tasks.load("short_route", seed=0, cameras=False)
+
+    def distance(agent):
+        ts = env.reset()
+        start = env.task.world.position[:2].copy()
+        for _ in range(60):
+            ts = env.step(agent.act(ts.observation))
+        return float(np.linalg.norm(env.task.world.position[:2] - start))
+
+    expected, mean = CheckpointAgent(tmp_path / "p.pt"), CheckpointAgent(tmp_path / "p.pt", readout="mean")
+    assert expected.act(env.reset().observation)[1] == pytest.approx(math.exp(-2) / math.sqrt(2 * math.pi), rel=1e-4)  # std / sqrt(2 pi)
+    assert distance(mean) < 0.2 < 1.0 < distance(expected)
+    assert CheckpointAgent(tmp_path / "old.pt").policy.readout == "mean" and "(mean readout)" in mean.name
