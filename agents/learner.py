@@ -398,6 +398,7 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
     bar = tqdm(total=config.interactions, initial=min(interactions, config.interactions), unit="step",
                desc=f"train {config.algorithm} {config.task}", disable=not progress, smoothing=0.3)
     t_start = time.perf_counter() - wall
+    saved = updates  # the update last.pt holds (named if an actor fails)
     try:
         with make_actors(config, train_specs) as actors, \
                 Actors([eval_spec], timeout=config.actor_timeout) as evaluator:
@@ -408,7 +409,7 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                 save_checkpoint(last, payload())  # a failure before the first update resumes from here
             while interactions < config.interactions:
                 t0 = time.perf_counter()
-                rollout, obs = collect(actors, policy, obs, steps_per_actor, generator, device)
+                rollout, obs = collect(actors, policy, obs, steps_per_actor, generator, device, bar.update)
                 t1 = time.perf_counter()
                 entry = {}
                 if gail:  # the critic learns first; its rewards then drive PPO
@@ -457,7 +458,7 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                 # the snapshot just taken (re-collected in the next rollout)
                 entry["actor_restarts"] = [{**r, "update": updates} for r in actors.pop_restarts()]
                 if evaluation:
-                    plot_curve(log + [entry], out / "curve.png", title)
+                    plot_curve(log + [entry], out / "curve.png", title, evals[-1]["paper_score_max"])
                     write_training_rrd(out / "train.rrd", config.task, evals)
                 t4 = time.perf_counter()
                 entry["other_s"] = (t4 - t0) - (rollout.env_time + rollout.inference_time) - (t2 - t1) - (t3 - t2)
@@ -466,20 +467,21 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                 entry["wall_time"] = wall
                 log.append(_finite(entry))
                 save_checkpoint(last, payload())
+                saved = updates
                 _append_log(out / "log.jsonl", log[-1])
-                bar.update(rollout.n_steps)
+                bar.n = min(interactions, config.interactions)  # exact again after any re-collection
                 last_eval = evals[-1]["paper_score"] if evals else None
                 bar.set_postfix(eval="-" if last_eval is None else f"{last_eval}/{evals[-1]['paper_score_max']}",
                                 train=f"{entry['train_score']:.1f}" if scores else "-",
                                 ips=f"{entry['interactions_per_s']:.0f}")
     except ActorFailure as exc:
         raise ActorFailure(exc.actor_id, exc.what, exc.state,
-                           f"{exc.detail}\nthe run stopped; {last} (update {updates}) resumes it with the same "
+                           f"{exc.detail}\nthe run stopped; {last} (update {saved}) resumes it with the same "
                            "command").with_traceback(exc.__traceback__) from None
     finally:
         bar.close()
     if log:
-        plot_curve(log, out / "curve.png", title)
+        plot_curve(log, out / "curve.png", title, evals[-1]["paper_score_max"] if evals else None)
     return {"updates": updates, "interactions": interactions, "best_eval": best, "wall_time": wall,
             "last": str(last), "best": str(out / "best.pt"), "log": str(out / "log.jsonl"),
             "curve": str(out / "curve.png"), "rrd": str(out / "train.rrd")}

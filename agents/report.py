@@ -8,17 +8,25 @@ from pathlib import Path
 import numpy as np
 
 
-def plot_curve(log: list[dict], path, title: str) -> Path:
+def plot_curve(log: list[dict], path, title: str, score_max: int | None = None) -> Path:
+    """curve_figure, saved (atomically) to `path`."""
+    from mjdrive.viz import save_figure
+
+    return save_figure(curve_figure(log, title, score_max), path)
+
+
+def curve_figure(log: list[dict], title: str, score_max: int | None = None):
     """Two panels against environment interactions. Top: the paper score of the stochastic training
     episodes and of the deterministic (and stochastic) evaluations from the route start (the paper's
-    figures 5 and 6). Bottom, what explains the top: the critic's held-out Wasserstein estimate and
+    figures 5 and 6), on an axis from 0 to the route's maximum `score_max` (drawn dashed) so that
+    curves of one route compare at a glance. Bottom, what explains the top: the critic's held-out Wasserstein estimate and
     accuracy, the raw reward's mean and std, alpha and the BC loss (those the run has)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mjdrive.viz import save_figure, styled_axes
+    from mjdrive.viz import styled_axes
 
     fig, (ax, diag) = plt.subplots(2, 1, figsize=(7, 7.5), dpi=100, sharex=True)
 
@@ -33,6 +41,9 @@ def plot_curve(log: list[dict], path, title: str) -> Path:
              "evaluation (stochastic, from the route start)")):
         if series(key):
             ax.plot(*series(key), color=color, alpha=0.8, label=label, **style)
+    if score_max:
+        ax.axhline(score_max, color="0.4", ls="--", lw=1, label=f"the route's maximum ({score_max})")
+        ax.set_ylim(0, score_max * 1.05)
     styled_axes(ax, title, "", "paper score (dense points crossed without a mistake)")
     for key, color, label in (("w_estimate", "tab:purple", "critic: held-out Wasserstein estimate"),
                               ("critic_accuracy", "tab:orange", "critic: P(D_expert > D_policy)"),
@@ -43,9 +54,10 @@ def plot_curve(log: list[dict], path, title: str) -> Path:
         if series(key):
             diag.plot(*series(key), color=color, lw=1.2, label=label)
     styled_axes(diag, "what explains it", "environment interactions", "value")
-    diag.legend(fontsize=7, loc="best")
+    if diag.get_legend_handles_labels()[0]:
+        diag.legend(fontsize=7, loc="best")
     fig.tight_layout()
-    return save_figure(fig, path)
+    return fig
 
 
 def write_training_rrd(path, task: str, evals: list[dict], town: str = "town01") -> Path:

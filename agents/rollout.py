@@ -63,9 +63,11 @@ def values_of(policy, obs: dict, device) -> np.ndarray:
     return policy(to_tensors(obs, device))[1].cpu().numpy()
 
 
-def collect(actors, policy, obs: list[dict], n_steps: int, generator: torch.Generator, device="cpu"):
+def collect(actors, policy, obs: list[dict], n_steps: int, generator: torch.Generator, device="cpu",
+            on_steps=None):
     """Step every actor `n_steps` times with actions sampled from `policy` (batched over the
-    actors in one forward pass). Returns (rollout, observations to continue from).
+    actors in one forward pass). Returns (rollout, observations to continue from). `on_steps(k)`
+    hears of every k interactions as they are made (a progress bar; re-collections count again).
 
     An actor that its backend restarted during the segment (`StepResult.restarted`: its process
     died, Ray started it again and put it back to the snapshot of this segment's start) leaves
@@ -122,6 +124,8 @@ def collect(actors, policy, obs: list[dict], n_steps: int, generator: torch.Gene
             for i, r in kept:
                 end_obs[i] = r.observation
             timing["inference"] += (t1 - t0) + (time.perf_counter() - t2)
+            if on_steps is not None:
+                on_steps(len(live))
             if not live:
                 return redo
             current = stack_obs([r.observation for _, r in kept])

@@ -101,3 +101,15 @@ def test_recording_gives_each_agent_and_size_its_own_cameras(net, tmp_path):
     # the default blueprint the viewer opens with frames the route (eye controls) and both groups
     out = subprocess.run([RERUN, "rrd", "print", "--verbose", str(rrd)], capture_output=True, text=True).stdout
     assert "EyeControls3D" in out or "eye_controls" in out.lower() or "LookTarget" in out
+
+
+def test_the_learning_curve_spans_zero_to_the_routes_maximum():
+    """Not the data's range (5-22.5 on an early run): curves of one route compare at a glance."""
+    import matplotlib.pyplot as plt
+
+    from mjdrive.agents.report import curve_figure
+
+    log = [{"interactions": 2400 * k, "train_score": 5.0 + 3 * k, "eval_score": 10 + 2 * k} for k in range(1, 6)]
+    fig = curve_figure(log, "a run", score_max=80)
+    assert fig.axes[0].get_ylim() == (0.0, 84.0)
+    plt.close(fig)

@@ -128,6 +128,7 @@ def test_a_killed_actor_stops_the_run_with_a_resumable_checkpoint(tmp_path):
     assert "position=" in err and "episode_step=" in err  # the task's state when it died
     ck = load_checkpoint(out / "last.pt")
     assert ck["updates"] >= 1 and all(np.isfinite(v).all() for v in (p.numpy() for p in ck["policy"].values()))
+    assert f"last.pt (update {ck['updates']}) resumes it" in err  # the update last.pt holds, not the next
 
 
 def test_a_hung_or_dead_actor_is_named_not_waited_for():
@@ -164,8 +165,11 @@ def test_same_seed_same_actor_count_same_rollouts():
         policy = PolicyNetwork(None, None, 32)
         specs = [ActorSpec("short_route", k, dict(cameras=True, camera_size=(64, 36), mode="training"))
                  for k in range(2)]
+        heard = []  # what a progress bar is told, step by step
         with Actors(specs) as actors:
-            rollout, _ = collect(actors, policy, actors.reset(), 60, torch.Generator().manual_seed(1))
+            rollout, _ = collect(actors, policy, actors.reset(), 60, torch.Generator().manual_seed(1),
+                                 on_steps=heard.append)
+        assert heard == [2] * 60  # every lock step, as it is made: the bar moves during the rollout
         return rollout
 
     a, b = once(), once()
