@@ -13,7 +13,6 @@ in `_safe_globals`, each rebuilt from its fields; a file naming anything else is
 
 from __future__ import annotations
 
-import os
 import pickle
 from pathlib import Path
 

@@ -92,6 +92,26 @@ def write_json(path, obj, indent: int | None = 1) -> Path:
     return write_text(path, dumps_strict(obj, indent=indent) + "\n")
 
 
+def read_jsonl(path) -> list[dict]:
+    """The entries of a JSON-lines log ([] when there is none). A last line cut by a kill mid-write
+    is left out, as a resumed run rewrites the log from its checkpoint; a damaged line before the
+    last is an error naming it."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    entries = []
+    for k, line in enumerate(lines):
+        try:
+            entries.append(json.loads(line))
+        except json.JSONDecodeError:
+            if k == len(lines) - 1:
+                break
+            raise UsageError(f"{path} line {k + 1} is not JSON (damaged): restore the file, or delete the run's "
+                             "folder to train it again") from None
+    return entries
+
+
 def _check_writable_ancestor(path: Path, start: Path, option: str) -> None:
     """The nearest existing folder at or above `start` must be a folder we can write in."""
     existing = next((p for p in (start, *start.parents) if p.exists()), None)

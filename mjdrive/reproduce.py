@@ -217,11 +217,8 @@ def train_bc_seed(config: ReproduceConfig, seed: int, timings: Timings) -> dict:
 
 def finished_interactions(run: Path) -> int:
     """Interactions a learner run has done, from its log (0 when it has not started)."""
-    log = run / "log.jsonl"
-    if not log.exists():
-        return 0
-    lines = [ln for ln in log.read_text().splitlines() if ln.strip()]
-    return int(json.loads(lines[-1])["interactions"]) if lines else 0
+    log = atomic.read_jsonl(run / "log.jsonl")
+    return int(log[-1]["interactions"]) if log else 0
 
 
 def train_learner(config: ReproduceConfig, method: str, seed: int, timings: Timings) -> None:
@@ -238,8 +235,7 @@ def train_learner(config: ReproduceConfig, method: str, seed: int, timings: Timi
 def run_finished(config: ReproduceConfig, method: str, seed: int) -> bool:
     run = run_dir(config, method, seed)
     if method == "bc":
-        log = run / "log.jsonl"
-        return (run / "best.pt").exists() and log.exists() and len(log.read_text().splitlines()) >= config.bc_epochs
+        return (run / "best.pt").exists() and len(atomic.read_jsonl(run / "log.jsonl")) >= config.bc_epochs
     return finished_interactions(run) >= config.interactions
 
 
@@ -247,8 +243,7 @@ def agent_checkpoint(config: ReproduceConfig, method: str, seed: int) -> tuple[P
     """The final policy of a run, and how far it trained: {"count": N, "unit": "epochs" | "interactions"}."""
     run = run_dir(config, method, seed)
     if method == "bc":
-        log = [json.loads(ln) for ln in (run / "log.jsonl").read_text().splitlines() if ln.strip()]
-        return run / "best.pt", {"count": len(log), "unit": "epochs"}
+        return run / "best.pt", {"count": len(atomic.read_jsonl(run / "log.jsonl")), "unit": "epochs"}
     return run / "last.pt", {"count": finished_interactions(run), "unit": "interactions"}
 
 

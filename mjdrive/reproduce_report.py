@@ -7,7 +7,6 @@ infractions per km are the pooled count over the pooled kilometres driven.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -56,8 +55,9 @@ def pooled(evaluations: list[dict]) -> dict | None:
 
 
 def read_log(run: Path) -> list[dict]:
-    path = run / "log.jsonl"
-    return [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()] if path.exists() else []
+    from mjdrive.atomic import read_jsonl
+
+    return read_jsonl(run / "log.jsonl")
 
 
 def first_full_route(log: list[dict], maximum: int) -> dict | None:

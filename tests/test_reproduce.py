@@ -176,3 +176,19 @@ def test_time_spent_counts_a_learner_run_stopped_before_it_wrote_its_timing():
             {"method": "gail", "seed": 2, "train_wall_time_s": None}]    # not started
     timings = {"record": 100.0, "bc/seed0": 50.0, "gail/seed1": 310.0, "eval/gail/seed1": 20.0}
     assert time_spent(timings, runs) == pytest.approx(100 + 50 + 600 + 310 + 20)
+
+
+def test_a_log_cut_by_a_kill_reads_as_the_train_command_repairs_it(tmp_path):
+    """A kill mid-write leaves half a last line: reproduce reads the entries before it (train rewrites
+    the log from last.pt when it resumes); a damaged line before the last is named."""
+    from mjdrive.reproduce import finished_interactions
+    from mjdrive.reproduce_report import read_log
+
+    run = tmp_path / "gail" / "seed0"
+    run.mkdir(parents=True)
+    whole = [json.dumps({"update": k, "interactions": 2400 * k}) for k in (1, 2)]
+    (run / "log.jsonl").write_text("\n".join(whole) + "\n" + whole[1][:11])
+    assert finished_interactions(run) == 4800 and [e["update"] for e in read_log(run)] == [1, 2]
+    (run / "log.jsonl").write_text(whole[0][:9] + "\n" + whole[1] + "\n")
+    with pytest.raises(ValueError, match=r"log.jsonl line 1 is not JSON"):
+        finished_interactions(run)

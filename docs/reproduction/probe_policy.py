@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-import torch
 
 import mjdrive.tasks
 from mjdrive.agents.checkpoint import CheckpointAgent
