@@ -9,8 +9,10 @@ import sys
 from pathlib import Path
 
 import mjdrive  # noqa: F401  (chooses the GL backend first)
+from mjdrive._installed import check as _check_installed
 from mjdrive.cli_types import camera_dim
 
+_check_installed()  # before anything reads mjdrive's attributes
 
 def _save_png(path: Path, image) -> None:
     from PIL import Image

@@ -29,6 +29,7 @@ import numpy as np
 from dm_control.utils import containers
 
 import mjdrive  # noqa: F401  (chooses the GL backend before dm_control's engine is imported)
+from mjdrive._installed import check as _check_installed
 from mjdrive.infractions import InfractionConfig
 from mjdrive.route import EVAL_SEED_START, EVAL_SEEDS, long_route as _long_route, random_route as _random_route
 from mjdrive.route import short_route as _short_route
@@ -36,6 +37,8 @@ from mjdrive.sensors import CameraConfig, RenderQuality
 from mjdrive.town import RoadNetwork, get_town
 from mjdrive.world import world_xml
 from mjdrive.errors import OptionError, UnknownNameError, UsageError
+
+_check_installed()  # a shadowing folder named mjdrive would fail later, blaming EGL
 
 DOMAIN = "town01"
 DOMAINS = (DOMAIN, "town02")
