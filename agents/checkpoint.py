@@ -81,9 +81,13 @@ def load_checkpoint(path, device="cpu") -> dict:
         with torch.serialization.safe_globals(_safe_globals()):
             data = torch.load(path, map_location=device, weights_only=True)
     except pickle.UnpicklingError as exc:
-        raise UsageError(f"{path} was not loaded: it names {_unsafe_names(path) or 'objects'} that an mjdrive "
-                         "checkpoint never holds, and unpickling those could run code from the file; use a "
-                         "checkpoint that mjdrive wrote (train one, or ask its author for one)") from exc
+        names = _unsafe_names(path)
+        if not names:  # not a disallowed name: a damaged pickle
+            raise UsageError(f"{path} is not a readable checkpoint (its pickle is damaged: {exc}); train again or "
+                             "pick another file") from exc
+        raise UsageError(f"{path} was not loaded: it names {names} that an mjdrive checkpoint never holds, and "
+                         "unpickling those could run code from the file; use a checkpoint that mjdrive wrote "
+                         "(train one, or ask its author for one)") from exc
     except Exception as exc:
         raise UsageError(f"{path} is not a readable checkpoint ({type(exc).__name__}: {exc}); "
                          "train again or pick another file") from exc
@@ -129,8 +133,8 @@ class CheckpointAgent:
         cam = self.data["camera"]
         self.camera_size = (cam["width"], cam["height"]) if cam else None  # None: a state-only policy
         self.name = f"{self.data.get('kind', 'agent')}:{self.path.parent.name}/{self.path.stem}"
-        if readout is not None and readout != self.data["config"].get("readout", "mean"):
-            self.name += f" ({readout} readout)"
+        if self.policy.readout != "mean":  # results name it: the same weights drive otherwise under the mean
+            self.name += f" ({self.policy.readout} readout)"
         self.stochastic = False
         self.generator = torch.Generator().manual_seed(0)
 

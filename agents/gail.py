@@ -21,7 +21,7 @@ CRITIC_ACTIONS = ("executed", "labels")
 # trains exactly as that version did; the ablation adds the changes back one at a time.
 FIRST_VERSION = dict(
     FIRST_VERSION_PPO, critic_updates=4, critic_batch=0, critic_hidden=512, critic_bound="none", critic_dropout=0.0,
-    critic_ct_weight=0.0, critic_max_grad_norm=0.0, critic_actions="labels")
+    critic_ct_weight=0.0, critic_max_grad_norm=0.0, critic_actions="labels", readout="mean")
 FIRST_VERSION_ALPHA = dict(alpha=1.0, alpha_half_life=10.0)
 # The authors' critic schedule per route (gail-carla b42f4bb short, 1e4a437 long): epochs over the
 # rollout after a warm-up that starts at `critic_warmup_epochs`; random routes are long.
@@ -55,6 +55,10 @@ class GAILConfig(PPOConfig):
     """Learn the log-std by gradient (off: the paper's fixed one)."""
     value_head: str = "shared"
     """shared: the paper's network (one hidden layer, linear value head); separate: the value has its own."""
+    readout: str = "expected"
+    """What the deterministic policy drives: expected, E[clip(N(mean, std))], the mean of what the car
+    executes (a GAIL policy slows for the turn by putting its throttle mean at 0 and driving on its
+    noise: the mean stands still); mean: the Gaussian's mean (PPO alone's, the first version's)."""
     critic_epochs: int = 0
     """Passes of the critic over each rollout, in minibatches of critic_batch each paired with an expert
     minibatch; 0: the authors' 4 (short route) / 2 (long)."""

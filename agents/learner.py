@@ -65,7 +65,7 @@ from mjdrive.errors import MjdriveError, UsageError
 # So may the paths of the run and of its dataset, so that a run moved to another folder or machine
 # resumes there: the dataset's content is checked by its fingerprint instead.
 RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_cpus", "actor_gpus", "out",
-                     "dataset")
+                     "dataset", "readout")  # readout: what evaluations drive, not how the policy learns
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
@@ -500,5 +500,10 @@ def _finite(entry: dict) -> dict:
 
 
 def _append_log(path: Path, entry: dict):
-    with open(path, "a") as f:
-        f.write(atomic.dumps_strict(entry) + "\n")
+    try:
+        with open(path, "a") as f:
+            f.write(atomic.dumps_strict(entry) + "\n")
+    except OSError as exc:
+        if atomic.is_disk_full(exc):  # last.pt already holds this update; a resume rewrites the log from it
+            raise atomic.disk_full(path, kept="last.pt holds this update (a resume rewrites the log from it)") from exc
+        raise

@@ -24,7 +24,7 @@ COMPLETION_RESTARTS = ("start", "random")
 # PPO's and the tasks' settings of the first version here (agents/gail.py's FIRST_VERSION adds the
 # critic's): `PPOConfig(**FIRST_VERSION_PPO)` trains as that version did.
 FIRST_VERSION_PPO = dict(lr=1e-4, epochs=4, minibatch_size=0, clip=0.1, log_std=(-2.0, -3.2), adam_eps=1e-5, adam_betas=(0.9, 0.999), value_clip=0.0, advantage_norm="minibatch",
-                         target_encoding="linear", readout="mean", restart_back_off=0.0, restart_after_completion="random",
+                         target_encoding="linear", restart_back_off=0.0, restart_after_completion="random",
                          learn_log_std=False, value_head="shared")
 PRESETS = {
     "fast": (96, 54),  # the smallest 16:9 input with room for 4 stride-2 convolutions; minutes on a CPU
@@ -103,11 +103,12 @@ class PPOConfig:
     target_encoding: str = "log"
     """How the target point enters the networks: log (direction, distance as log(1 + d / 10 m): under 3.7
     on the long route) or linear (divided by 50 m, the first version: up to 5.3 on the long route)."""
-    readout: str = "expected"
-    """What the deterministic policy drives (evaluations, `mjdrive evaluate`): expected, the mean of the
-    action the car executes under the policy's noise, E[clip(N(mean, std))]; or mean, the Gaussian's
-    mean (SB3's deterministic action; the first version). They differ at a bound: a throttle mean
-    at 0 stands still while the policy drives on its noise (docs/reproduction/ablation.md)."""
+    readout: str = "mean"
+    """What the deterministic policy drives (evaluations, `mjdrive evaluate`): mean, the Gaussian's mean
+    (SB3's deterministic action; PPO alone, whose wide learned std puts means past the bounds), or
+    expected, the mean of the action the car executes under the policy's noise, E[clip(N(mean, std))]
+    (GAIL and BC-GAIL, whose throttle mean sits at 0 while the policy drives on its noise); measured
+    both ways in docs/reproduction/ablation.md. Evaluation only: it may change on resume."""
     restart_back_off: float = 20.0
     """Training restarts at the last infraction start this many metres of route before it, so the approach
     to a mistake is driven again (0: at the infraction, the paper; measured in docs/reproduction/ablation.md)."""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -66,12 +65,11 @@ def write_training_rrd(path, task: str, evals: list[dict], town: str = "town01")
     from mjdrive.route import ROUTES
     from mjdrive.viz import RED, YELLOW, RerunLogger
 
-    path = Path(path)
-    tmp = path.with_name(path.name + ".partial")
     from mjdrive.tasks import road_network
 
+    path = Path(path)
     net = road_network(town)
-    logger = RerunLogger(rrd=str(tmp), application_id="mjdrive-train")
+    logger = RerunLogger(rrd=str(path), application_id="mjdrive-train")  # its own temporary and rename
     rr, rec = logger.rr, logger.rec
     route = ROUTES[task](net) if task in ROUTES else None
     logger.log_town(net)
@@ -89,5 +87,4 @@ def write_training_rrd(path, task: str, evals: list[dict], town: str = "town01")
                                                              labels=[inf["kind"]]))
         rec.log("plots/eval_score", rr.Scalars([float(e["paper_score"])]))
     logger.close()
-    os.replace(tmp, path)
     return path

@@ -34,6 +34,13 @@ def is_disk_full(exc: BaseException | None) -> bool:
     return False
 
 
+def no_space_left(path) -> bool:
+    """Whether the file system holding `path` is full (for writers that drop what they cannot
+    write without saying so, as rerun's file sink does). Root may also use the reserved blocks."""
+    st = os.statvfs(Path(path).parent)
+    return (st.f_bfree if os.geteuid() == 0 else st.f_bavail) == 0
+
+
 def mount_point(path) -> Path:
     """The mount point of the file system that holds (or would hold) `path`."""
     p = Path(os.path.abspath(path))
@@ -44,11 +51,13 @@ def mount_point(path) -> Path:
     return p
 
 
-def disk_full(path, kept: str = "the last complete file, if any, is kept") -> DiskFullError:
-    """The one message for a full file system: which one, which file, what is left as it was."""
+def disk_full(path, kept: str | None = "the last complete file, if any, is kept") -> DiskFullError:
+    """The one message for a full file system: which one, which file, what is left as it was
+    (`kept` None: a write outside these helpers, whose leftovers are not known)."""
+    cleanup = f"; the partial file was removed and {kept}" if kept else ""
     return DiskFullError(errno.ENOSPC, f"no space left on the file system at {mount_point(path)} while writing "
-                                       f"{path}; the partial file was removed and {kept}; free space there or "
-                                       "write elsewhere, then run the same command again")
+                                       f"{path}{cleanup}; free space there or write elsewhere, then run the same "
+                                       "command again")
 
 
 def replace_with(path, write, kept: str = "the last complete file, if any, is kept") -> Path:
@@ -126,6 +135,9 @@ def _check_writable_ancestor(path: Path, start: Path, option: str) -> None:
         with open(probe, "x") as f:
             f.write("probe")
     except OSError as exc:
+        if is_disk_full(exc):
+            raise UsageError(f"{option} {path}: no space left on the file system at {mount_point(existing)}, "
+                             "found before any work; free space there or choose another path") from None
         raise UsageError(f"{option} {path}: cannot write there ({exc.strerror or exc} in {existing}); "
                          "choose another path") from None
     finally:

@@ -134,7 +134,7 @@ RESUME = {"reproduce": "run the same command again to resume", "train": "run the
 
 
 def main(argv=None) -> int:
-    from mjdrive.atomic import is_disk_full
+    from mjdrive.atomic import disk_full, is_disk_full
     from mjdrive.errors import MjdriveError
     from mjdrive.interrupt import sigterm_raises, stop_signal
 
@@ -152,9 +152,11 @@ def main(argv=None) -> int:
                 print(f"mjdrive {args.command}: error: {exc}", file=sys.stderr)
                 return 2
             if is_disk_full(exc):  # a write outside mjdrive's own file helpers
-                where = getattr(exc, "filename", None) or "its output"
-                print(f"mjdrive {args.command}: error: no space left on the device while writing {where}; "
-                      "free space there or write elsewhere, then run the same command again", file=sys.stderr)
+                where = getattr(exc, "filename", None)
+                message = disk_full(where, kept=None) if where else (
+                    "no space left on a file system this command writes to; free space there or write "
+                    "elsewhere, then run the same command again")
+                print(f"mjdrive {args.command}: error: {message}", file=sys.stderr)
                 return 2
             raise  # anything else is a bug and shows its traceback
 

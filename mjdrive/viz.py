@@ -262,11 +262,22 @@ class RerunLogger:
                                                          labels=[i["kind"] for i in self.infractions]), static=True)
 
     def close(self):
-        self.rec.flush()
-        self.rec.disconnect()  # drops the file sink: the footer is written and the file closed
-        if self._rrd_partial is not None and self._rrd_partial.exists():
-            self._rrd_partial.replace(self.rrd)
-            self._rrd_partial = None
+        from mjdrive import atomic
+
+        partial, self._rrd_partial = self._rrd_partial, None
+        try:
+            self.rec.flush()
+            self.rec.disconnect()  # drops the file sink: the footer is written and the file closed
+        except Exception as exc:  # rerun: "File-writer thread shut down prematurely" after a failed write
+            if partial is not None and partial.exists() and atomic.no_space_left(partial):
+                partial.unlink()
+                raise atomic.disk_full(self.rrd) from exc
+            raise
+        if partial is not None and partial.exists():
+            if atomic.no_space_left(partial):  # a sink that dropped what did not fit: never rename a cut file
+                partial.unlink()
+                raise atomic.disk_full(self.rrd)
+            partial.replace(self.rrd)
 
 
 # one colour per agent (matplotlib's tab10 without its red, which marks infractions)

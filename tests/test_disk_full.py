@@ -85,3 +85,14 @@ def test_atomic_writes_raise_disk_full_and_leave_the_old_file(small_disk):
     with pytest.raises(DiskFullError, match=f"no space left on the file system at {disk} while writing {path}"):
         write_json(path, {"big": "x" * 100_000})
     assert path.read_text().strip() == '{\n "old": true\n}' and os.listdir(disk) == ["x.json"]
+
+
+def test_a_rerun_recording_cut_by_a_full_disk_is_never_renamed_as_complete(small_disk, tmp_path):
+    """rerun's file sink drops what does not fit without raising: the recording is checked before
+    its rename, and the run ends with the one message."""
+    disk = small_disk("64k")  # the town's geometry alone is larger
+    rrd = disk / "eval.rrd"
+    res = _cli("evaluate", "--agent", "expert", "--task", "short_route", "--episodes", "1",
+               "--out", str(tmp_path / "ev"), "--rrd", str(rrd))
+    _one_message(res, rrd)
+    assert not rrd.exists() and list(disk.iterdir()) == []

@@ -286,4 +286,6 @@ def test_a_policy_whose_throttle_mean_sits_at_zero_drives_under_the_expected_rea
     expected, mean = CheckpointAgent(tmp_path / "p.pt"), CheckpointAgent(tmp_path / "p.pt", readout="mean")
     assert expected.act(env.reset().observation)[1] == pytest.approx(math.exp(-2) / math.sqrt(2 * math.pi), rel=1e-4)  # std / sqrt(2 pi)
     assert distance(mean) < 0.2 < 1.0 < distance(expected)
-    assert CheckpointAgent(tmp_path / "old.pt").policy.readout == "mean" and "(mean readout)" in mean.name
+    assert CheckpointAgent(tmp_path / "old.pt").policy.readout == "mean" and "readout" not in mean.name
+    assert expected.name.endswith("(expected readout)")  # results say which action drove
+    assert GAILConfig(dataset="x").readout == "expected" and PPOConfig().readout == "mean"

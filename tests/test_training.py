@@ -128,7 +128,23 @@ def test_a_killed_actor_stops_the_run_with_a_resumable_checkpoint(tmp_path):
     assert "position=" in err and "episode_step=" in err  # the task's state when it died
     ck = load_checkpoint(out / "last.pt")
     assert ck["updates"] >= 1 and all(np.isfinite(v).all() for v in (p.numpy() for p in ck["policy"].values()))
-    assert f"last.pt (update {ck['updates']}) resumes it" in err  # the update last.pt holds, not the next
+    assert f"last.pt (update {ck['updates']}) resumes it" in err  # the update last.pt holds
+
+
+def test_an_actor_lost_after_an_update_names_the_update_last_pt_holds(tmp_path):
+    """The evaluator's death is found at the evaluation after an update, before that update is
+    saved: the message names the update last.pt holds, not the one that was under way."""
+    out = tmp_path / "ppo"
+    proc = subprocess.Popen(MJDRIVE + ["train", "ppo", "--out", str(out), "--interactions", "100000", *TINY],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not (out / "last.pt").exists() and time.monotonic() < deadline:  # every actor up, update 0 saved
+        time.sleep(0.05)
+    os.kill(_actor_pids(proc.pid)[2], signal.SIGKILL)  # created after the two training actors
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2 and "actor 0 died" in err, err[-2000:]
+    held = load_checkpoint(out / "last.pt")["updates"]
+    assert f"last.pt (update {held}) resumes it" in err, err[-2000:]
 
 
 def test_a_hung_or_dead_actor_is_named_not_waited_for():
