@@ -45,15 +45,6 @@ def test_train_with_backend_ray_starts_and_stops_its_own_ray(tmp_path):
     assert bad.returncode != 0 and "add --backend ray" in bad.stderr
 
 
-@pytest.fixture(scope="module")
-def local_ray():
-    # a loaded machine can take longer than Ray's default to start its agents
-    os.environ.setdefault("RAY_agent_register_timeout_ms", "120000")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield
-    ray.shutdown()
-
-
 def _policy(seed=0):
     torch.manual_seed(seed)
     return PolicyNetwork(None, None, 32, (-2.0, -3.2))

@@ -29,14 +29,6 @@ ACTIONS = np.array([[0.05, 0.7], [-0.05, 0.6]])
 VICTIM = 1
 
 
-@pytest.fixture(scope="module")
-def local_ray():
-    os.environ.setdefault("RAY_agent_register_timeout_ms", "120000")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield
-    ray.shutdown()
-
-
 def _same_obs(a: dict, b: dict, what: str):
     assert a.keys() == b.keys(), what
     for k in a:

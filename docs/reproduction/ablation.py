@@ -25,7 +25,7 @@ FIRST = ["--critic-updates", "4", "--critic-batch", "0", "--critic-hidden", "512
          "--critic-dropout", "0", "--critic-ct-weight", "0", "--critic-max-grad-norm", "0",
          "--critic-actions", "labels", "--adam-eps", "1e-5", "--adam-betas", "0.9", "0.999", "--value-clip", "0",
          "--advantage-norm", "minibatch", "--target-encoding", "linear", "--restart-back-off", "0",
-         "--restart-after-completion", "random"]
+         "--restart-after-completion", "random", "--readout", "mean"]
 ROWS = {
     "gail_first": ("gail", FIRST),
     "gail": ("gail", []),
@@ -36,6 +36,8 @@ ROWS = {
     # GAIL's PPO with PPO alone's settings (SB3's) and a log-std learned from -1: the state rung's GAIL
     "gail_sb3": ("gail", ["--learn-log-std", "--log-std", "-1", "-1", "--lr", "3e-4", "--epochs", "10",
                           "--minibatch-size", "64", "--clip", "0.2", "--value-head", "separate"]),
+    "gail_sb3_fixed": ("gail", ["--log-std", "-2", "-2", "--lr", "3e-4", "--epochs", "10", "--minibatch-size", "64",
+                                "--clip", "0.2", "--value-head", "separate"]),
     "ppo": ("ppo", []),
     "ppo_sb3": ("ppo", ["--log-std", "0", "0", "--lr", "3e-4", "--epochs", "10", "--minibatch-size", "64",
                         "--clip", "0.2"]),
