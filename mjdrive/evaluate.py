@@ -611,7 +611,7 @@ def run_plan(agent, results: dict, plan, *, total: int, out=None, logger=None, p
         if not results["complete"] and results["error"] is None:
             # an incomplete file never reads as a clean one: if this process dies without a word
             # (killed, or an in-process agent's os._exit), this entry is what is left
-            results["error"] = unfinished_error(name, state["task"], state["k"] + 1, len(results["episodes"]))
+            results["error"] = unfinished_error(name, state["task"], state["k"], len(results["episodes"]))
         if out is not None:
             write_results(results, out)
         if results["error"] is not None and results["error"].get("call") == UNFINISHED:
@@ -659,12 +659,14 @@ def run_plan(agent, results: dict, plan, *, total: int, out=None, logger=None, p
 UNFINISHED = "(unfinished)"  # the "call" of the error entry of a run still going on
 
 
-def unfinished_error(agent: str, task, episode: int, done: int) -> dict:
-    """The "error" entry results.json holds while its run goes on (module docstring)."""
-    return {"agent": agent, "task": task, "episode": episode, "call": UNFINISHED, "exception": None,
-            "message": f"unfinished: evaluation process {os.getpid()} wrote this after {done} finished episode(s); "
-                       f"if that process is no longer running it ended before finishing (killed, or its "
-                       f"process exited): rerun with --resume to finish", "log": None}
+def unfinished_error(agent: str, last_task, last_episode: int, done: int) -> dict:
+    """The "error" entry results.json holds while its run goes on (module docstring). Its task and
+    episode are None: the episode after the last finished one may be the next task's first."""
+    return {"agent": agent, "task": None, "episode": None, "call": UNFINISHED, "exception": None,
+            "message": f"unfinished: evaluation process {os.getpid()} wrote this after {done} finished episode(s), "
+                       f"the last task {last_task} episode {last_episode}; if that process is no longer running it "
+                       f"ended before finishing (killed, or its process exited): rerun with --resume to finish",
+            "log": None}
 
 
 def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool = False, logger=None,

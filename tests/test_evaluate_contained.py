@@ -161,7 +161,8 @@ def test_an_incomplete_results_file_always_says_why_even_when_the_evaluator_dies
     data = json.loads((tmp_path / "o" / "results.json").read_text())
     assert data["complete"] is False and len(data["episodes"]) == 1
     assert data["error"] is not None and data["error"]["message"].startswith("unfinished:")  # ...but it is said
-    assert "--resume" in data["error"]["message"]
+    assert "--resume" in data["error"]["message"] and "the last task short_route episode 0" in data["error"]["message"]
+    assert data["error"]["task"] is None and data["error"]["episode"] is None  # the next may be another task's
 
 
 def test_the_agent_process_dies_with_the_evaluator(tmp_path):
