@@ -80,15 +80,13 @@ def load_checkpoint(path, device="cpu") -> dict:
     try:
         with torch.serialization.safe_globals(_safe_globals()):
             data = torch.load(path, map_location=device, weights_only=True)
-    except pickle.UnpicklingError as exc:
-        names = _unsafe_names(path)
-        if not names:  # not a disallowed name: a damaged pickle
-            raise UsageError(f"{path} is not a readable checkpoint (its pickle is damaged: {exc}); train again or "
-                             "pick another file") from exc
-        raise UsageError(f"{path} was not loaded: it names {names} that an mjdrive checkpoint never holds, and "
-                         "unpickling those could run code from the file; use a checkpoint that mjdrive wrote "
-                         "(train one, or ask its author for one)") from exc
     except Exception as exc:
+        # the safe reader refuses a disallowed name and a damaged pickle alike: tell them apart
+        names = _unsafe_names(path) if isinstance(exc, pickle.UnpicklingError) else ""
+        if names:
+            raise UsageError(f"{path} was not loaded: it names {names} that an mjdrive checkpoint never holds, "
+                             "and unpickling those could run code from the file; use a checkpoint that mjdrive "
+                             "wrote (train one, or ask its author for one)") from exc
         raise UsageError(f"{path} is not a readable checkpoint ({type(exc).__name__}: {exc}); "
                          "train again or pick another file") from exc
     if not isinstance(data, dict) or data.get("format") != FORMAT:

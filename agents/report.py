@@ -18,8 +18,9 @@ def curve_figure(log: list[dict], title: str, score_max: int | None = None):
     """Two panels against environment interactions. Top: the paper score of the stochastic training
     episodes and of the deterministic (and stochastic) evaluations from the route start (the paper's
     figures 5 and 6), on an axis from 0 to the route's maximum `score_max` (drawn dashed) so that
-    curves of one route compare at a glance. Bottom, what explains the top: the critic's held-out Wasserstein estimate and
-    accuracy, the raw reward's mean and std, alpha and the BC loss (those the run has)."""
+    curves of one route compare at a glance. Bottom, what explains the top: the critic's held-out
+    Wasserstein estimate and accuracy, the raw reward's mean and std, alpha and the BC loss (those
+    the run has)."""
     import matplotlib
 
     matplotlib.use("Agg")

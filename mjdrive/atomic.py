@@ -51,7 +51,10 @@ def mount_point(path) -> Path:
     return p
 
 
-def disk_full(path, kept: str | None = "the last complete file, if any, is kept") -> DiskFullError:
+KEPT = "the last complete file, if any, is kept"
+
+
+def disk_full(path, kept: str | None = KEPT) -> DiskFullError:
     """The one message for a full file system: which one, which file, what is left as it was
     (`kept` None: a write outside these helpers, whose leftovers are not known)."""
     cleanup = f"; the partial file was removed and {kept}" if kept else ""
@@ -60,7 +63,7 @@ def disk_full(path, kept: str | None = "the last complete file, if any, is kept"
                                        "command again")
 
 
-def replace_with(path, write, kept: str = "the last complete file, if any, is kept") -> Path:
+def replace_with(path, write, kept: str = KEPT) -> Path:
     """`write(tmp)` into a temporary beside `path`, then rename it over `path`. On any failure the
     temporary goes and `path` is left as it was; a full disk is named (DiskFullError), with
     `kept` saying what is left of the work."""

@@ -14,6 +14,7 @@ from mjdrive.cli_types import camera_dim
 
 _check_installed()  # before anything reads mjdrive's attributes
 
+
 def _save_png(path: Path, image) -> None:
     from PIL import Image
 

@@ -265,19 +265,20 @@ class RerunLogger:
         from mjdrive import atomic
 
         partial, self._rrd_partial = self._rrd_partial, None
+        failed = None
         try:
             self.rec.flush()
             self.rec.disconnect()  # drops the file sink: the footer is written and the file closed
         except Exception as exc:  # rerun: "File-writer thread shut down prematurely" after a failed write
-            if partial is not None and partial.exists() and atomic.no_space_left(partial):
-                partial.unlink()
-                raise atomic.disk_full(self.rrd) from exc
-            raise
+            failed = exc
         if partial is not None and partial.exists():
-            if atomic.no_space_left(partial):  # a sink that dropped what did not fit: never rename a cut file
+            if atomic.no_space_left(partial):  # the sink dropped what did not fit: never rename a cut file
                 partial.unlink()
-                raise atomic.disk_full(self.rrd)
-            partial.replace(self.rrd)
+                raise atomic.disk_full(self.rrd) from failed
+            if failed is None:
+                partial.replace(self.rrd)
+        if failed is not None:
+            raise failed
 
 
 # one colour per agent (matplotlib's tab10 without its red, which marks infractions)
