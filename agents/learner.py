@@ -56,7 +56,7 @@ from mjdrive.agents.device import resolve_device
 from mjdrive.agents.critic import Critic
 from mjdrive.agents.gail import GAILConfig, critic_epochs_at
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
-from mjdrive.agents.ppo import PPOConfig, normalise_advantages, ppo_loss
+from mjdrive.agents.ppo import LOG_STD_UNBOUNDED, PPOConfig, normalise_advantages, ppo_loss
 from mjdrive.agents.rollout import ReturnNormaliser, collect, gae, stack_obs
 from mjdrive.errors import MjdriveError, UsageError
 
@@ -66,6 +66,8 @@ from mjdrive.errors import MjdriveError, UsageError
 # resumes there: the dataset's content is checked by its fingerprint instead.
 RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_cpus", "actor_gpus", "out",
                      "dataset", "readout")  # readout: what evaluations drive, not how the policy learns
+# settings added after checkpoints were written, with the value under which those trained
+ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED}
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
@@ -154,9 +156,11 @@ def make_actors(config: PPOConfig, specs: list[ActorSpec]) -> ActorGroup:
 
 
 def make_policy(config: PPOConfig, height, width) -> PolicyNetwork:
-    return PolicyNetwork(height, width, config.hidden, config.log_std, learn_log_std=config.learn_log_std,
-                         value_head=config.value_head, target_encoding=config.target_encoding,
-                         readout=config.readout)
+    policy = PolicyNetwork(height, width, config.hidden, config.log_std, learn_log_std=config.learn_log_std,
+                           value_head=config.value_head, target_encoding=config.target_encoding,
+                           readout=config.readout)
+    policy.bound_log_std(config.log_std_max)
+    return policy
 
 
 def make_critic(config: GAILConfig, height, width, device="cpu") -> Critic:
@@ -224,6 +228,7 @@ def ppo_update(policy, optimizer, rollout, advantages, returns, config, rng, exp
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), config.max_grad_norm)
             optimizer.step()
+            policy.bound_log_std(config.log_std_max)
             stats["policy_loss"].append(surrogate.item())
             stats["value_loss"].append(value_loss.item())
     return {k: (float(np.mean(v)) if v else None) for k, v in stats.items()}
@@ -307,7 +312,8 @@ def _config_dict(config) -> dict:
 
 def _check_resume(ck: dict, config, fingerprint) -> None:
     now = _config_dict(config)
-    diff = settings_difference(ck["config"], now, [k for k in now if k not in RESUMABLE_CHANGES])
+    saved = {**ADDED_SINCE, **ck["config"]}
+    diff = settings_difference(saved, now, [k for k in now if k not in RESUMABLE_CHANGES])
     if diff:
         named = "; ".join(diff)
         raise UsageError(f"{config.out}/last.pt was trained with other settings ({named}); resume with the "

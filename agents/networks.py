@@ -149,6 +149,12 @@ class PolicyNetwork(nn.Module):
         else:
             self.register_buffer("log_std", log_std)
 
+    def bound_log_std(self, high: float) -> None:
+        """Project a learned log-std onto (-inf, high] (after an optimiser step); a fixed one is left."""
+        if isinstance(self.log_std, nn.Parameter):
+            with torch.no_grad():
+                self.log_std.clamp_(max=high)
+
     def forward(self, obs):
         features = self.encoder(obs)
         out = self.fc(features)

@@ -23,6 +23,7 @@ ADVANTAGE_NORMS = ("rollout", "minibatch")
 COMPLETION_RESTARTS = ("start", "random")
 # PPO's and the tasks' settings of the first version here (agents/gail.py's FIRST_VERSION adds the
 # critic's): `PPOConfig(**FIRST_VERSION_PPO)` trains as that version did.
+LOG_STD_UNBOUNDED = 2.0  # e^2 = 7.4: wider than any useful std over actions in [-1, 1]
 FIRST_VERSION_PPO = dict(lr=1e-4, epochs=4, minibatch_size=0, clip=0.1, log_std=(-2.0, -3.2), adam_eps=1e-5, adam_betas=(0.9, 0.999), value_clip=0.0, advantage_norm="minibatch",
                          target_encoding="linear", restart_back_off=0.0, restart_after_completion="random",
                          learn_log_std=False, value_head="shared")
@@ -97,6 +98,10 @@ class PPOConfig:
     and a learned one from -1, -2 sat at 52 / 80)."""
     learn_log_std: bool = True
     """Learn the log-std by gradient (PPO alone); GAIL and BC-GAIL keep the paper's fixed one."""
+    log_std_max: float = LOG_STD_UNBOUNDED
+    """Upper bound of a learned log-std, both actions (projected after every step: the std may shrink but
+    not grow past e^bound); 2 (std 7.4, 3.7 times the action range): no bound, the first version. Measured
+    in docs/reproduction/ablation.md: GAIL's std learned from -1 grew to 0.46 while it lost 80 / 80."""
     value_head: str = "separate"
     """separate: the value has its own hidden layer (PPO alone, as SB3's MLP policy); shared: one hidden layer
     with a linear value head (the paper's network, GAIL and BC-GAIL)."""
@@ -183,6 +188,8 @@ class PPOConfig:
                 raise UsageError(f"{name} must be a finite number >= 0, got {v}")
         if len(self.log_std) != 2 or not all(math.isfinite(float(x)) for x in self.log_std):
             raise UsageError(f"log_std must be two finite numbers (steer, throttle), got {self.log_std!r}")
+        if not math.isfinite(self.log_std_max):
+            raise UsageError(f"log_std_max must be a finite number, got {self.log_std_max}")
         if len(self.adam_betas) != 2 or not all(0 <= float(b) < 1 for b in self.adam_betas):
             raise UsageError(f"adam_betas must be two numbers in [0, 1), got {self.adam_betas!r}")
         if self.eval_protocol not in EVAL_PROTOCOLS:

@@ -10,6 +10,7 @@ from mjdrive.agents.bcgail import BCGAILConfig
 from mjdrive.agents.gail import GAILConfig
 from mjdrive.agents.critic import Critic, gradient_penalty
 from mjdrive.agents.ppo import PPOConfig, ppo_loss
+from mjdrive.errors import UsageError
 from mjdrive.agents.rollout import ReturnNormaliser, gae
 
 
@@ -178,3 +179,35 @@ def test_a_run_resumes_from_another_folder_but_not_with_other_settings_or_data()
     other_lr = BCGAILConfig(out="/new/runs/bcgail", dataset="/new/data/demos.h5", lr=3e-4).resolved()
     with pytest.raises(UsageError, match="lr"):
         _check_resume(ck, other_lr, "abc")
+
+
+def test_a_bounded_learned_log_std_shrinks_but_never_grows_past_its_bound():
+    from mjdrive.agents.learner import make_policy
+
+    config = GAILConfig(learn_log_std=True, log_std=(0.0, -3.0), log_std_max=-1.0)
+    policy = make_policy(config, None, None)
+    assert policy.log_std.tolist() == [-1.0, -3.0]  # a start above the bound starts at it
+    optimizer = torch.optim.Adam([policy.log_std], lr=0.1)
+    for direction in (-1.0, 1.0):  # first widen both stds, then narrow them
+        for _ in range(20):
+            optimizer.zero_grad()
+            (direction * policy.log_std.sum()).neg().backward()
+            optimizer.step()
+            policy.bound_log_std(config.log_std_max)
+            assert policy.log_std.max().item() <= -1.0
+    assert policy.log_std.max().item() < -1.5  # narrowing is free
+    fixed = make_policy(GAILConfig(log_std=(0.0, 0.0), log_std_max=-1.0), None, None)
+    assert fixed.log_std.tolist() == [0.0, 0.0]  # the paper's fixed std is not a learned one: left alone
+    with pytest.raises(UsageError, match="log_std_max"):
+        GAILConfig(log_std_max=float("nan")).resolved()
+
+
+def test_a_checkpoint_from_before_the_log_std_bound_resumes_unbounded_only():
+    from mjdrive.agents.learner import _check_resume, _config_dict
+
+    old = _config_dict(GAILConfig(out="r", dataset="d.h5").resolved())
+    del old["log_std_max"]  # written before the field existed
+    _check_resume({"config": old, "dataset_fingerprint": "f"}, GAILConfig(out="r", dataset="d.h5").resolved(), "f")
+    with pytest.raises(UsageError, match="log_std_max"):
+        _check_resume({"config": old, "dataset_fingerprint": "f"},
+                      GAILConfig(out="r", dataset="d.h5", log_std_max=-1.0).resolved(), "f")
