@@ -36,6 +36,10 @@ ROWS = {
     # GAIL's PPO with PPO alone's settings (SB3's) and a log-std learned from -1: the state rung's GAIL
     "gail_sb3": ("gail", ["--learn-log-std", "--log-std", "-1", "-1", "--lr", "3e-4", "--epochs", "10",
                           "--minibatch-size", "64", "--clip", "0.2", "--value-head", "separate"]),
+    # the same with the learned std bounded at its start (it may shrink, not grow)
+    "gail_sb3_bounded": ("gail", ["--learn-log-std", "--log-std", "-1", "-1", "--log-std-max", "-1", "--lr", "3e-4",
+                                  "--epochs", "10", "--minibatch-size", "64", "--clip", "0.2", "--value-head",
+                                  "separate"]),
     "gail_sb3_fixed": ("gail", ["--log-std", "-2", "-2", "--lr", "3e-4", "--epochs", "10", "--minibatch-size", "64",
                                 "--clip", "0.2", "--value-head", "separate"]),
     "ppo": ("ppo", []),
