@@ -1,0 +1,3 @@
+from mjdrive.cli.main import main
+
+raise SystemExit(main())

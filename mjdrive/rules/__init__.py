@@ -1,0 +1,3 @@
+"""What the road asks of a driver: routes over the town (the paper's short and long routes,
+seeded random ones), infractions and their penalties, and the scores of an episode (route
+completion, driving score, the paper's score). Imports mjdrive.sim and mjdrive.utils."""
