@@ -18,7 +18,7 @@ if ! .venv/bin/python -c "import torch" 2>/dev/null; then
       || .venv/bin/python -m pip install -q "torch==2.13.0"
   fi
 fi
-.venv/bin/python -m pip install -q -e ".[dev,ray]"  # ray: the tests run real Ray (tests/test_ray.py)
+.venv/bin/python -m pip install -q -e ".[dev,ray]"  # ray: the tests run real Ray (tests/actors/test_ray.py)
 # OSMesa is the fallback renderer; EGL (Mesa llvmpipe) is used when present.
 if ! ldconfig -p 2>/dev/null | grep -q libEGL && ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then
   echo "setup: no EGL or OSMesa library found; installing libosmesa6" >&2

@@ -16,14 +16,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from mjdrive import atomic
+from mjdrive.utils import atomic
 from mjdrive.agents.bc_config import PRESETS, BCConfig, check_config  # noqa: F401  (re-exported)
 from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint, settings_difference, write_log
 from mjdrive.agents.device import resolve_device
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
-from mjdrive.dataset import DemoDataset
-from mjdrive.viz import save_figure, styled_axes
-from mjdrive.errors import MjdriveError, UsageError
+from mjdrive.data.dataset import DemoDataset
+from mjdrive.viz.figures import save_figure, styled_axes
+from mjdrive.utils.errors import MjdriveError, UsageError
 
 
 class TrainingDiverged(MjdriveError, RuntimeError):

@@ -6,7 +6,7 @@ import dataclasses
 import math
 
 from mjdrive.agents.options import TARGET_ENCODINGS
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 
 
 @dataclasses.dataclass

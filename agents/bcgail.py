@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 
 from mjdrive.agents.gail import GAILConfig
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 
 ALPHA_DECAY = {"short_route": 1.0}  # the authors' per-update factor on alpha; random routes are long
 ALPHA_DECAY_LONG = 0.99

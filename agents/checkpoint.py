@@ -20,10 +20,10 @@ import numpy as np
 import torch
 
 import mjdrive
-from mjdrive import atomic
+from mjdrive.utils import atomic
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
-from mjdrive.errors import MissingFileError, UsageError
-from mjdrive.versions import package_versions
+from mjdrive.utils.errors import MissingFileError, UsageError
+from mjdrive.utils.versions import package_versions
 
 FORMAT, VERSION = "mjdrive-agent", 1
 
@@ -34,13 +34,17 @@ def _safe_globals() -> list:
     driven, its polyline, the lighting, traffic vehicles). None of these runs code when rebuilt."""
     from numpy._core import multiarray
 
-    from mjdrive.lighting import Lighting
-    from mjdrive.route import RoadOption, Route
-    from mjdrive.town.geometry import Polyline
-    from mjdrive.traffic import Vehicle
+    from mjdrive.sim.lighting import Lighting
+    from mjdrive.rules.route import RoadOption, Route
+    from mjdrive.sim.town.geometry import Polyline
+    from mjdrive.sim.traffic import Vehicle
 
-    return [multiarray._reconstruct, multiarray.scalar, np.ndarray, np.dtype, *_numpy_dtype_classes(),
-            Route, RoadOption, Polyline, Lighting, Vehicle]
+    records = [Route, RoadOption, Polyline, Lighting, Vehicle]
+    # checkpoints written before the subpackages (mjdrive/sim, mjdrive/rules) name these by their old module
+    before_layout = [(c, f"mjdrive.{c.__module__.rsplit('.', 1)[-1]}.{c.__qualname__}") for c in records]
+    before_layout[2] = (Polyline, "mjdrive.town.geometry.Polyline")
+    return [multiarray._reconstruct, multiarray.scalar, np.ndarray, np.dtype, *_numpy_dtype_classes(), *records,
+            *before_layout]
 
 
 def _numpy_dtype_classes() -> list:
@@ -102,7 +106,7 @@ def _unsafe_names(path) -> str:
         names = torch.serialization.get_unsafe_globals_in_checkpoint(path)
     except Exception:  # not even a readable archive: the load error itself says enough
         return ""
-    allowed = {f"{g.__module__}.{g.__qualname__}" for g in _safe_globals()}
+    allowed = {g[1] if isinstance(g, tuple) else f"{g.__module__}.{g.__qualname__}" for g in _safe_globals()}
     return ", ".join(n for n in names if n not in allowed)
 
 

@@ -26,7 +26,7 @@ import torch.nn.functional as F
 
 from mjdrive.agents.gail import CRITIC_BOUNDS, REWARD_KINDS
 from mjdrive.agents.networks import Discriminator, to_tensors
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 
 REWARDS = {
     "softplus": F.softplus,  # -log(1 - sigmoid(D)) = log(1 + e^D)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import torch
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 
 
 def resolve_device(name: str) -> str:

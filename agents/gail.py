@@ -11,7 +11,7 @@ import dataclasses
 import math
 
 from mjdrive.agents.ppo import FIRST_VERSION_PPO, PPOConfig
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 
 REWARD_KINDS = ("softplus", "linear", "sigmoid")
 CRITIC_BOUNDS = ("tanh", "none")

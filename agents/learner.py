@@ -48,8 +48,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from mjdrive import atomic
-from mjdrive.actors import ActorFailure, ActorGroup, Actors, ActorSpec
+from mjdrive.utils import atomic
+from mjdrive.actors.local import ActorFailure, ActorGroup, Actors, ActorSpec
 from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
 from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint, settings_difference, write_log
 from mjdrive.agents.device import resolve_device
@@ -58,7 +58,7 @@ from mjdrive.agents.gail import GAILConfig, critic_epochs_at
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.agents.ppo import LOG_STD_UNBOUNDED, PPOConfig, normalise_advantages, ppo_loss
 from mjdrive.agents.rollout import ReturnNormaliser, collect, gae, stack_obs
-from mjdrive.errors import MjdriveError, UsageError
+from mjdrive.utils.errors import MjdriveError, UsageError
 
 # What may differ between a run and its resumption: the budget, and where the learner runs.
 # Where the actors run may change too (the same seeds give the same rollouts on either backend).
@@ -77,7 +77,7 @@ class TrainingDiverged(MjdriveError, RuntimeError):
 
 # -- inputs ------------------------------------------------------------------------------------
 def camera_dict(config: PPOConfig) -> dict | None:
-    from mjdrive.sensors import CameraConfig
+    from mjdrive.sim.sensors import CameraConfig
 
     size = config.camera_size
     return None if size is None else CameraConfig(width=size[0], height=size[1]).to_dict()
@@ -90,7 +90,7 @@ class ExpertData:
     noise included: what the critic compares with the policy's sampled actions)."""
 
     def __init__(self, path: str, camera: dict | None, memory_limit: float = 4e9, need_executed: bool = False):
-        from mjdrive.dataset import DemoDataset
+        from mjdrive.data.dataset import DemoDataset
 
         self.ds = DemoDataset(path)
         have = self.ds.camera_config
@@ -148,7 +148,7 @@ def make_actors(config: PPOConfig, specs: list[ActorSpec]) -> ActorGroup:
     is imported only for --backend ray. The evaluator stays a local process beside the learner
     on either backend: one actor, run between updates."""
     if config.backend == "ray":
-        from mjdrive.ray_actors import RayActors
+        from mjdrive.actors.ray import RayActors
 
         return RayActors(specs, timeout=config.actor_timeout, address=config.ray_address,
                          num_cpus=config.actor_cpus, num_gpus=config.actor_gpus)
@@ -305,6 +305,12 @@ def evaluation_episode(evaluator: Actors, policy, device, generator=None) -> dic
         obs = [r.observation]
 
 
+def policy_std(policy) -> dict:
+    """The policy's std per action (fixed, or where a learned one stands), for log.jsonl."""
+    steer, throttle = map(float, policy.log_std.detach().exp())
+    return {"policy_std_steer": steer, "policy_std_throttle": throttle}
+
+
 # -- checkpoints -----------------------------------------------------------------------------------
 def _config_dict(config) -> dict:
     return {"algorithm": config.algorithm, **dataclasses.asdict(config)}
@@ -452,7 +458,8 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                          "eval_driving_score": evaluation["driving_score"] if evaluation else None,
                          "eval_status": evaluation["status"] if evaluation else None,
                          "eval_stochastic_score": stochastic["paper_score"] if stochastic else None,
-                         "alpha": alpha, "reward_mean": float(rewards.mean()), **entry,
+                         "alpha": alpha, **policy_std(policy),
+                         "reward_mean": float(rewards.mean()), **entry,
                          "start_hist": start_histogram(rollout.episodes),
                          "env_s": rollout.env_time, "inference_s": rollout.inference_time, "update_s": t2 - t1,
                          "eval_s": t3 - t2}

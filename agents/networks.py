@@ -25,7 +25,7 @@ import math
 import torch
 from torch import nn
 from mjdrive.agents.options import READOUTS, TARGET_ENCODINGS, VALUE_HEADS
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 
 SPEED_SCALE = 10.0  # m/s
 TARGET_SCALE = 50.0  # metres, "linear": the short route's sparse points are up to ~50 m apart
@@ -106,7 +106,7 @@ class Encoder(nn.Module):
         return self.features(*self.normalise(obs))
 
 
-# the car clips [steer, throttle] to these (mjdrive/car.py)
+# the car clips [steer, throttle] to these (mjdrive/sim/car.py)
 ACTION_LOW, ACTION_HIGH = (-1.0, 0.0), (1.0, 1.0)
 
 

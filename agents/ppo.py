@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from mjdrive.agents.options import READOUTS, TARGET_ENCODINGS, VALUE_HEADS
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 
 # The paper's Table I differs between its two routes; random routes are long, like the long one.
 PER_TASK = {"short_route": dict(timesteps_per_update=2400, minibatch_size=300)}

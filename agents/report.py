@@ -9,7 +9,7 @@ import numpy as np
 
 def plot_curve(log: list[dict], path, title: str, score_max: int | None = None) -> Path:
     """curve_figure, saved (atomically) to `path`."""
-    from mjdrive.viz import save_figure
+    from mjdrive.viz.figures import save_figure
 
     return save_figure(curve_figure(log, title, score_max), path)
 
@@ -26,7 +26,7 @@ def curve_figure(log: list[dict], title: str, score_max: int | None = None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mjdrive.viz import styled_axes
+    from mjdrive.viz.figures import styled_axes
 
     fig, (ax, diag) = plt.subplots(2, 1, figsize=(7, 7.5), dpi=100, sharex=True)
 
@@ -49,6 +49,8 @@ def curve_figure(log: list[dict], title: str, score_max: int | None = None):
                               ("critic_accuracy", "tab:orange", "critic: P(D_expert > D_policy)"),
                               ("reward_raw_mean", "tab:brown", "reward before normalisation: mean"),
                               ("reward_raw_std", "tab:pink", "reward before normalisation: std"),
+                              ("policy_std_steer", "tab:cyan", "policy: steer std"),
+                              ("policy_std_throttle", "tab:blue", "policy: throttle std"),
                               ("alpha", "tab:gray", "alpha (weight of BC)"),
                               ("bc_loss", "tab:olive", "BC loss (nats)")):
         if series(key):
@@ -63,8 +65,8 @@ def curve_figure(log: list[dict], title: str, score_max: int | None = None):
 def write_training_rrd(path, task: str, evals: list[dict], town: str = "town01") -> Path:
     """Every evaluation trajectory of the run, each its own entity (world/eval_<update>), mistakes in
     red, on a `step` timeline of updates; written under a temporary name and renamed."""
-    from mjdrive.route import ROUTES
-    from mjdrive.viz import RED, YELLOW, RerunLogger
+    from mjdrive.rules.route import ROUTES
+    from mjdrive.viz.rrd import RED, YELLOW, RerunLogger
 
     from mjdrive.tasks import road_network
 

@@ -82,8 +82,8 @@ def _image_codec(fmt: str, **save_kwargs):
 
 
 def _mjdrive_jpeg(quality: int | None):
-    """mjdrive's own layout: one JPEG per chunk of 8 samples (mjdrive.dataset.encode_chunk)."""
-    from mjdrive.dataset import DEFAULT_QUALITY, decode_chunk, encode_chunk
+    """mjdrive's own layout: one JPEG per chunk of 8 samples (mjdrive.data.dataset.encode_chunk)."""
+    from mjdrive.data.dataset import DEFAULT_QUALITY, decode_chunk, encode_chunk
 
     def write(f, frames):
         import h5py

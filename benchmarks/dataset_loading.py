@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 import mjdrive  # noqa: F401
-from mjdrive.dataset import DemoDataset, decode_chunk
+from mjdrive.data.dataset import DemoDataset, decode_chunk
 
 
 def _timed(fn, repeats: int) -> tuple[float, float, int]:

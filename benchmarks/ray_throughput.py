@@ -57,8 +57,8 @@ def ray_round_trip(actors: int, cores: int, repeats: int) -> float:
     """Seconds of one lock-step round trip through Ray with no work on the actors."""
     import ray
 
-    from mjdrive.actors import ActorSpec
-    from mjdrive.ray_actors import RayActors
+    from mjdrive.actors.local import ActorSpec
+    from mjdrive.actors.ray import RayActors
 
     specs = [ActorSpec("short_route", k, dict(cameras=False, mode="training")) for k in range(actors)]
     with RayActors(specs, num_cpus=min(1.0, math.floor(cores / actors * 1e4) / 1e4)) as group:
@@ -110,7 +110,7 @@ def main(argv=None) -> int:
               "cores": cores, "load_average": list(os.getloadavg()), "python": sys.version.split()[0],
               "ray": ray.__version__, "rows": rows}
     if args.out:
-        from mjdrive import atomic
+        from mjdrive.utils import atomic
 
         atomic.write_json(args.out, result)
     return 0

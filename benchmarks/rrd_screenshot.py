@@ -2,7 +2,7 @@
 
 Usage: python benchmarks/rrd_screenshot.py [--out out/rrd_screenshot] [--size 1600x1000] [--skip-record]
 
-1. Records OUT/demo_like.rrd as `mjdrive demo` does (mjdrive.viz.RerunLogger through evaluate):
+1. Records OUT/demo_like.rrd as `mjdrive demo` does (mjdrive.viz.rrd.RerunLogger through evaluate):
    one short_route episode of the expert with 256x144 cameras, then one of a second agent that
    sees 96x54 (the expert again, with steering noise, standing in for BC: the sizes are what
    matter to the viewer, and no checkpoint is needed).
@@ -32,8 +32,8 @@ LAVAPIPE = "/usr/share/vulkan/icd.d/lvp_icd.x86_64.json"
 
 
 def record(rrd: Path) -> None:
-    from mjdrive.evaluate import ExpertAgent, evaluate
-    from mjdrive.viz import RerunLogger
+    from mjdrive.bench.evaluate import ExpertAgent, evaluate
+    from mjdrive.viz.rrd import RerunLogger
 
     class SmallCameraAgent(ExpertAgent):
         """The expert with steering noise, reading 96x54 cameras (as BC at the fast preset)."""

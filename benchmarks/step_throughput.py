@@ -19,8 +19,8 @@ import mujoco
 import numpy as np
 
 import mjdrive.tasks
-from mjdrive.expert import Expert
-from mjdrive.world import SUBSTEPS
+from mjdrive.data.expert import Expert
+from mjdrive.sim.world import SUBSTEPS
 
 
 def timed(fn, steps: int, repeats: int = 7) -> float:

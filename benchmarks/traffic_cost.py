@@ -26,9 +26,9 @@ import mujoco
 import numpy as np
 
 import mjdrive.tasks
-from mjdrive import car as car_lib
-from mjdrive.sensors import CameraConfig, RenderQuality
-from mjdrive.world import SUBSTEPS, build_world_xml
+from mjdrive.sim import car as car_lib
+from mjdrive.sim.sensors import CameraConfig, RenderQuality
+from mjdrive.sim.world import SUBSTEPS, build_world_xml
 from step_throughput import timed  # benchmarks/ is on the path when this file runs
 
 

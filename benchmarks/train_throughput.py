@@ -25,7 +25,7 @@ import mjdrive  # noqa: F401  (GL backend first)
 import numpy as np
 import torch
 
-from mjdrive.actors import Actors
+from mjdrive.actors.local import Actors
 from mjdrive.agents.bcgail import BCGAILConfig
 from mjdrive.agents.gail import GAILConfig
 from mjdrive.agents.learner import (ExpertData, actor_specs, camera_dict, critic_rewards, critic_update, make_critic,

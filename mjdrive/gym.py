@@ -14,7 +14,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mjdrive.tasks import TASK_NAMES
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 
 
 def gym_id(task: str, version: int = 0) -> str:
@@ -84,7 +84,7 @@ class MjDriveEnv(gymnasium.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from mjdrive.sensors import ViewRenderer
+        from mjdrive.sim.sensors import ViewRenderer
 
         task = self.dm_env.task
         if self._renderer is None:

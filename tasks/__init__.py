@@ -29,14 +29,14 @@ import numpy as np
 from dm_control.utils import containers
 
 import mjdrive  # noqa: F401  (chooses the GL backend before dm_control's engine is imported)
-from mjdrive._installed import check as _check_installed
-from mjdrive.infractions import InfractionConfig
-from mjdrive.route import EVAL_SEED_START, EVAL_SEEDS, long_route as _long_route, random_route as _random_route
-from mjdrive.route import short_route as _short_route
-from mjdrive.sensors import CameraConfig, RenderQuality
-from mjdrive.town import RoadNetwork, get_town
-from mjdrive.world import world_xml
-from mjdrive.errors import OptionError, UnknownNameError, UsageError
+from mjdrive.utils.installed import check as _check_installed
+from mjdrive.rules.infractions import InfractionConfig
+from mjdrive.rules.route import EVAL_SEED_START, EVAL_SEEDS, long_route as _long_route, random_route as _random_route
+from mjdrive.rules.route import short_route as _short_route
+from mjdrive.sim.sensors import CameraConfig, RenderQuality
+from mjdrive.sim.town import RoadNetwork, get_town
+from mjdrive.sim.world import world_xml
+from mjdrive.utils.errors import OptionError, UnknownNameError, UsageError
 
 _check_installed()  # a shadowing folder named mjdrive would fail later, blaming EGL
 
@@ -109,7 +109,7 @@ class TaskConfig:
             raise UsageError(f"brake must be True, False or None (on with traffic or lights), got {self.brake!r}")
         if self.lights is not None and not isinstance(self.lights, bool):
             raise UsageError(f"lights must be True, False or None (on with traffic), got {self.lights!r}")
-        from mjdrive.lighting import LIGHTINGS
+        from mjdrive.sim.lighting import LIGHTINGS
 
         if self.lighting not in LIGHTINGS:
             raise UsageError(f"lighting must be one of {', '.join(LIGHTINGS)}, got {self.lighting!r}")
@@ -171,7 +171,7 @@ def make_task_environment(route_or_fn, seed=None, config: TaskConfig = TaskConfi
     `name` (the task's registered name) is recorded in its snapshots."""
     from mjdrive.tasks.route_following import PROTOCOLS, RouteTask, make_environment
 
-    from mjdrive.traffic import Traffic
+    from mjdrive.sim.traffic import Traffic
 
     seed = check_seed(seed)
 

@@ -27,17 +27,17 @@ from dm_control.rl import control
 from dm_control.suite import base
 from dm_env import specs
 
-from mjdrive.car import Controls
-from mjdrive.physics import DrivingPhysics
-from mjdrive.infractions import (COLLISION_LAYOUT, COLLISIONS, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE,
+from mjdrive.sim.car import Controls
+from mjdrive.sim.physics import DrivingPhysics
+from mjdrive.rules.infractions import (COLLISION_LAYOUT, COLLISIONS, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE,
                                  ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT, Infraction, InfractionConfig,
                                  InfractionMonitor)
-from mjdrive.lighting import lighting as named_lighting
-from mjdrive.route import ProgressTracker, RoadOption, Route
-from mjdrive.scoring import EpisodeRecord
-from mjdrive.sensors import CameraConfig, CameraRig
-from mjdrive.world import SUBSTEPS, World, compiled_model
-from mjdrive.errors import StateError, UsageError
+from mjdrive.sim.lighting import lighting as named_lighting
+from mjdrive.rules.route import ProgressTracker, RoadOption, Route
+from mjdrive.rules.scoring import EpisodeRecord
+from mjdrive.sim.sensors import CameraConfig, CameraRig
+from mjdrive.sim.world import SUBSTEPS, World, compiled_model
+from mjdrive.utils.errors import StateError, UsageError
 
 EVALUATION = "evaluation"
 TRAINING = "training"
@@ -98,8 +98,8 @@ class RouteTask(base.Task):
         if unknown:
             raise UsageError(f"end_on has unknown infraction kinds {sorted(unknown)}; kinds: {', '.join(KINDS)}")
         self.end_on = tuple(end_on)
-        self.traffic = traffic  # mjdrive.traffic.Traffic, or None: the paper's empty town
-        self.lighting = lighting or "default"  # a name of mjdrive.lighting.LIGHTINGS
+        self.traffic = traffic  # mjdrive.sim.traffic.Traffic, or None: the paper's empty town
+        self.lighting = lighting or "default"  # a name of mjdrive.sim.lighting.LIGHTINGS
         # the look of this episode ("random": drawn at each reset); applied before every frame,
         # since the render model is shared by the environments of a process
         self.look = named_lighting("default" if self.lighting == "random" else self.lighting)
@@ -364,7 +364,7 @@ class RouteTask(base.Task):
 
 
 class LightingDecor:
-    """Applies the task's current look (mjdrive.lighting) before every frame."""
+    """Applies the task's current look (mjdrive.sim.lighting) before every frame."""
 
     def __init__(self, task):
         self.task = task
@@ -386,7 +386,7 @@ class TrafficDecor:
         self._lamps = None  # (model, SignalLamps)
 
     def apply(self, model):
-        from mjdrive.traffic_mjcf import SignalLamps
+        from mjdrive.sim.traffic_mjcf import SignalLamps
 
         if self._lamps is None or self._lamps[0] is not model:
             self._lamps = (model, SignalLamps(model, self.traffic.lights))

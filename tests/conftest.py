@@ -1,7 +1,7 @@
 import mjdrive  # noqa: F401  (chooses the GL backend before anything imports mujoco rendering)
 import pytest
 
-from mjdrive.town import RoadNetwork, get_town
+from mjdrive.sim.town import RoadNetwork, get_town
 
 
 @pytest.fixture(scope="session")

@@ -17,7 +17,7 @@ import numpy as np
 
 import mjdrive.tasks
 from mjdrive.agents.checkpoint import CheckpointAgent
-from mjdrive.expert import Expert, ExpertConfig
+from mjdrive.data.expert import Expert, ExpertConfig
 
 
 def drive(env, act, label):
@@ -36,7 +36,7 @@ def drive(env, act, label):
 def probe_critic(checkpoint: dict, dataset: str):
     from mjdrive.agents.gail import GAILConfig
     from mjdrive.agents.learner import make_critic
-    from mjdrive.dataset import DemoDataset
+    from mjdrive.data.dataset import DemoDataset
 
     cfg = GAILConfig(**{k: v for k, v in checkpoint["config"].items() if k != "algorithm"
                         and k in GAILConfig.__dataclass_fields__})

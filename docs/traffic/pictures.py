@@ -13,7 +13,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 import mjdrive.tasks
-from mjdrive.expert import Expert
+from mjdrive.data.expert import Expert
 
 OUT = Path(__file__).parent
 LOOKS = ("default", "noon", "dusk", "overcast", "random")

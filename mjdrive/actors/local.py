@@ -18,7 +18,7 @@ One machine runs at most `actor_limit()` actors (8 per CPU core, at least 16; th
 variable MJDRIVE_MAX_ACTORS overrides): more are refused before the first starts, by both
 backends on this machine and by the command line before any work.
 
-`ActorGroup` is the interface the learner drives; `Actors` (here) and `mjdrive.ray_actors.RayActors`
+`ActorGroup` is the interface the learner drives; `Actors` (here) and `mjdrive.actors.ray.RayActors`
 (Ray actors, restarted when they die) implement it, both answering through one `TaskHandler`.
 """
 
@@ -31,7 +31,7 @@ import time
 import traceback
 
 import numpy as np
-from mjdrive.errors import MjdriveError, UsageError
+from mjdrive.utils.errors import MjdriveError, UsageError
 
 # llvmpipe starts one render thread per core in every context; with several actors per core
 # those threads only compete (measured: benchmarks/train_throughput.py)
@@ -110,7 +110,7 @@ class ActorFailure(MjdriveError, RuntimeError):
 
 def episode_summary(env, with_trajectory: bool = False) -> dict:
     """Scores of the episode that just ended in `env` (a route task)."""
-    from mjdrive.scoring import score_episode
+    from mjdrive.rules.scoring import score_episode
 
     task = env.task
     record = task.record
@@ -130,7 +130,7 @@ def _position(env) -> list:
 
 class TaskHandler:
     """One actor's task and its answers to the commands, shared by both backends (a process of
-    `Actors` here, a Ray actor in `mjdrive.ray_actors`), so that both answer bit for bit alike.
+    `Actors` here, a Ray actor in `mjdrive.actors.ray`), so that both answer bit for bit alike.
     Built inside the actor's own process: the task opens its GL context there."""
 
     def __init__(self, spec: ActorSpec):
@@ -200,7 +200,7 @@ class ActorGroup:
     """What a learner needs from its actors, whichever backend runs them: `len()`, `pids`,
     `reset(which)`, `step(actions, which) -> [StepResult]`, `get_state()`, `set_state(states)`,
     `pop_restarts()`, `close()`, and use as a context manager. `Actors` runs them as local
-    processes; `mjdrive.ray_actors.RayActors` as Ray actors that Ray restarts when they die."""
+    processes; `mjdrive.actors.ray.RayActors` as Ray actors that Ray restarts when they die."""
 
     specs: list
 

@@ -1,4 +1,4 @@
-"""Rollout actors on Ray: the interface of `mjdrive.actors.Actors`, run by Ray on one machine or a
+"""Rollout actors on Ray: the interface of `mjdrive.actors.local.Actors`, run by Ray on one machine or a
 cluster, with Ray restarting an actor whose process dies.
 
 Each actor is a Ray actor holding one `TaskHandler`, so it builds its task, and so its GL context,
@@ -35,9 +35,9 @@ import time
 
 import numpy as np
 
-from mjdrive.actors import (START_TIMEOUT, ActorFailure, ActorGroup, ActorSpec, StepResult, TaskHandler,
+from mjdrive.actors.local import (START_TIMEOUT, ActorFailure, ActorGroup, ActorSpec, StepResult, TaskHandler,
                             check_actor_count, worker_env)
-from mjdrive.errors import MjdriveError, UsageError
+from mjdrive.utils.errors import MjdriveError, UsageError
 
 MAX_RESTARTS = 3  # per actor and run: an actor that keeps dying has a cause a restart will not fix
 INSTALL = 'Ray is not installed: pip install "mjdrive[ray]" (or pip install ray), or use --backend local'

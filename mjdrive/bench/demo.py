@@ -15,17 +15,19 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from mjdrive import atomic
+from mjdrive.utils import atomic
 
 
 def run_demo(out="out/demo", episodes: int = 10, eval_episodes: int = 10, epochs: int | None = None,
              seed: int = 0) -> dict:
     from mjdrive.agents.bc import PRESETS, BCConfig, train_bc
     from mjdrive.agents.checkpoint import CheckpointAgent
-    from mjdrive.dataset import DatasetError, DemoDataset, record
-    from mjdrive.evaluate import ExpertAgent, evaluate, format_table, leaderboard
+    from mjdrive.data.dataset import DatasetError, DemoDataset, record
+    from mjdrive.bench.evaluate import ExpertAgent, evaluate, format_table
+    from mjdrive.bench.leaderboard import leaderboard
     from mjdrive.tasks import road_network
-    from mjdrive.viz import RerunLogger, error_map_png
+    from mjdrive.viz.rrd import RerunLogger
+    from mjdrive.viz.figures import error_map_png
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

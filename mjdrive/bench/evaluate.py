@@ -29,7 +29,7 @@ results.json schema (version 1), every field written:
      "stochastic": bool (sampled actions / expert steering noise), "seed": int (episode k of every
      task has seed SEED + k: the expert's noise, the route draws), "protocol": "leaderboard" | "paper"
      | "nocrash" (CARLA's NoCrash: its own tasks, extra episode fields and a "nocrash" section,
-     documented in mjdrive/nocrash.py),
+     documented in mjdrive/bench/nocrash.py),
      "tasks": [names], "episodes_per_task": int,
      "complete": bool (false while running or after a failure),
      "error": null (complete runs only) | {agent, task, episode, call, exception, message, log}
@@ -44,7 +44,7 @@ results.json schema (version 1), every field written:
      "global": {task: {n_episodes, paper_score, route_completion, driving_score,
                        infraction_penalty: {mean, std}, infractions_per_km, paper_score_max}}} The file is strict JSON:
 a value that does not exist (a mean over no episodes) is null, never NaN. Infractions per km use
-km of route completed floored at 1 m (mjdrive.scoring.MIN_KM), in the episode and the summary.
+km of route completed floored at 1 m (mjdrive.rules.scoring.MIN_KM), in the episode and the summary.
 """
 
 from __future__ import annotations
@@ -66,11 +66,11 @@ from pathlib import Path
 import numpy as np
 
 import mjdrive
-from mjdrive import atomic
-from mjdrive.atomic import check_output_dir
-from mjdrive.versions import package_versions
-from mjdrive.scoring import infractions_per_km_of, score_episode
-from mjdrive.errors import MjdriveError, UsageError
+from mjdrive.utils import atomic
+from mjdrive.utils.atomic import check_output_dir
+from mjdrive.utils.versions import package_versions
+from mjdrive.rules.scoring import infractions_per_km_of, score_episode
+from mjdrive.utils.errors import MjdriveError, UsageError
 
 SCHEMA = "mjdrive-results/1"
 METRICS = ("paper_score", "route_completion", "driving_score", "infraction_penalty")
@@ -93,7 +93,7 @@ class ExpertAgent:
     brake = True  # it brakes when the task has the brake action, and drives without it too
 
     def setup(self, config):
-        from mjdrive.expert import ExpertConfig
+        from mjdrive.data.expert import ExpertConfig
 
         self.config = ExpertConfig(steer_noise=0.01 if config.get("stochastic") else 0.0)
         self.seed = config.get("seed", 0)
@@ -102,7 +102,7 @@ class ExpertAgent:
     def bind_env(self, env, seed: int | None = None):
         """A new expert for each episode, its noise seeded with the episode's recorded seed: one
         seed for all episodes made every --stochastic episode the same drive."""
-        from mjdrive.expert import Expert
+        from mjdrive.data.expert import Expert
 
         self.expert = Expert(env, self.config, seed=self.seed if seed is None else seed)
 
@@ -232,7 +232,7 @@ def _agent_process(fd: int, path: str, sys_path: list) -> None:
 # The agent's process is a fresh interpreter (never a fork: the evaluator may hold a GL context),
 # started as a command rather than by multiprocessing's spawn, which would import the caller's
 # __main__ again (a script without `if __name__ == "__main__":` would start evaluating twice).
-_AGENT_MAIN = ("import json, sys; from mjdrive.evaluate import _agent_process; "
+_AGENT_MAIN = ("import json, sys; from mjdrive.bench.evaluate import _agent_process; "
                "_agent_process(int(sys.argv[1]), sys.argv[2], json.loads(sys.argv[3]))")
 
 
@@ -674,7 +674,7 @@ def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool =
     """Evaluate from the route start. protocol 'leaderboard' (default) follows CARLA: collisions
     and lane invasions are penalised but the drive goes on; 'paper' ends at the first mistake.
     The paper score (points before the first infraction) is the same under both. (CARLA's
-    NoCrash protocol, with its own tasks, is mjdrive.nocrash.nocrash.)
+    NoCrash protocol, with its own tasks, is mjdrive.bench.nocrash.nocrash.)
 
     With `out`, OUT/results.json is rewritten (atomically) after every episode with
     "complete": false until the last one; an agent that fails leaves the finished episodes, an
@@ -689,7 +689,7 @@ def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool =
     episodes = check_episodes(episodes)
     if protocol not in PROTOCOLS:
         raise UsageError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}"
-                         + ("; NoCrash is mjdrive.nocrash.nocrash()" if protocol == "nocrash" else ""))
+                         + ("; NoCrash is mjdrive.bench.nocrash.nocrash()" if protocol == "nocrash" else ""))
     out = None if out is None else check_output_dir(out)
     results = new_results(agent, tasks=tasks, episodes=episodes, seed=seed, stochastic=stochastic,
                           protocol=protocol)
@@ -733,120 +733,4 @@ def format_table(results: dict) -> str:
         rc = f"{g['route_completion']['mean']:.1f}±{g['route_completion']['std']:.1f}"
         ds = f"{g['driving_score']['mean']:.1f}±{g['driving_score']['std']:.1f}"
         rows.append(f"{task:{w}s} {g['n_episodes']:8d} {ps:>16s} {rc:>16s} {ds:>16s} {g['infractions_per_km']:7.2f}")
-    return "\n".join(rows)
-
-
-def load_results(path) -> list[dict]:
-    """The results in a results.json (or a folder holding one); a demo's file holds several.
-    Each is checked to hold, with their types, the fields the tables read (`check_results`)."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / "results.json"
-    try:
-        data = json.loads(p.read_text())
-    except (OSError, ValueError) as exc:  # ValueError: JSONDecodeError, bytes that are not UTF-8
-        raise UsageError(f"cannot read results file {p}: {exc}") from exc
-    if isinstance(data, dict) and data.get("schema") == "mjdrive-results-set/1":
-        runs = _field(p, data, "", "results", list, "an array of results")
-        return [check_results(r, p, f"results[{i}].") for i, r in enumerate(runs)]
-    if isinstance(data, dict) and data.get("schema") != SCHEMA:
-        raise UsageError(f"{p} is not an mjdrive results file (schema {data.get('schema')!r})")
-    return [check_results(data, p)]
-
-
-# -- the fields the tables read, checked before a row is made ------------------------------------
-_MISSING = object()
-# per task (per NoCrash traffic level): the {mean, std} statistics and the numbers a table prints
-TABLE_FIELDS = {"global": (("paper_score", "route_completion", "driving_score"), ("paper_score_max",)),
-                "nocrash.summary": (("driving_score", "route_completion"),
-                                    ("vehicles", "success_rate", "infractions_per_km"))}
-
-
-def _finite(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and bool(np.isfinite(value))
-
-
-def _count(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
-
-
-def _bad_results(path, what: str, value, want: str) -> UsageError:
-    shown = ("missing" if value is _MISSING else "an array" if isinstance(value, list) else
-             "an object" if isinstance(value, dict) else json.dumps(value)[:60])
-    return UsageError(f"{path}: {what} is {shown}, not {want}; the file is damaged or was edited: evaluate the "
-                      f"agent again to write it (mjdrive evaluate --out FOLDER)")
-
-
-def _field(path, obj: dict, prefix: str, key: str, ok, want: str):
-    """obj[key] when `ok` (a type, or a test) holds for it; else one UsageError naming the file and
-    the field: a table made from a damaged or hand-edited file printed tracebacks or "nan"."""
-    value = obj.get(key, _MISSING)
-    if value is _MISSING or not (isinstance(value, ok) if isinstance(ok, type) else ok(value)):
-        raise _bad_results(path, f"field {prefix}{key}", value, want)
-    return value
-
-
-def check_results(data, path, prefix: str = "") -> dict:
-    """`data`, one run's results, once every field the tables read is there with its type: the
-    agent, and per task (per traffic level for NoCrash) the episode count and, where it is not 0,
-    finite statistics."""
-    if not isinstance(data, dict):
-        raise _bad_results(path, prefix.rstrip(".") or "the top level", data, "an object (one run's results)")
-    _field(path, data, prefix, "agent", str, "a name")
-    if "complete" in data:
-        _field(path, data, prefix, "complete", bool, "true or false")
-    if data.get("protocol") == "nocrash":
-        section = "nocrash.summary"
-        nocrash = _field(path, data, prefix, "nocrash", dict, "an object")
-        summaries = _field(path, nocrash, f"{prefix}nocrash.", "summary", dict, "an object (level: summary)")
-    else:
-        section = "global"
-        summaries = _field(path, data, prefix, "global", dict, "an object (task: summary)")
-    stats, numbers = TABLE_FIELDS[section]
-    for name in summaries:
-        g = _field(path, summaries, f"{prefix}{section}.", name, dict, "an object")
-        at = f"{prefix}{section}.{name}."
-        if not _field(path, g, at, "n_episodes", _count, "a whole number >= 0"):
-            continue  # no row
-        for key in stats:
-            stat = _field(path, g, at, key, dict, "an object {mean, std}")
-            for part in ("mean", "std"):
-                _field(path, stat, f"{at}{key}.", part, _finite, "a finite number")
-        for key in numbers:
-            _field(path, g, at, key, _finite, "a finite number")
-        if section == "nocrash.summary":
-            _field(path, g, at, "infractions", dict, "an object (kind: count)")
-    return data
-
-
-def leaderboard(paths) -> str:
-    """One markdown table (agent x task) from several results files or folders; NoCrash runs
-    get their own table below it (agent x traffic level, with the success rate). The last
-    column, `results`, names the file or folder each row came from, as given, so that two runs
-    of one agent on one task tell apart."""
-    rows = ["| agent | task | episodes | paper score | route completion % | driving score | results |",
-            "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
-    runs = [(r, str(p).replace("|", "\\|")) for p in paths for r in load_results(p)]
-    nocrash = [(r, source) for r, source in runs if r.get("protocol") == "nocrash"]
-    for r, source in runs:
-        if r.get("protocol") == "nocrash":
-            continue
-        for task, g in r["global"].items():
-            if not g["n_episodes"]:
-                continue
-
-            def ms(m):
-                return f"{g[m]['mean']:.1f} ± {g[m]['std']:.1f}"
-            agent = r["agent"] if r.get("complete", True) else f"{r['agent']} (incomplete)"
-            rows.append(f"| {agent} | {task} | {g['n_episodes']} | {ms('paper_score')} / {g['paper_score_max']} "
-                        f"| {ms('route_completion')} | {ms('driving_score')} | {source} |")
-    if nocrash:
-        from mjdrive.nocrash import table_rows
-
-        head = table_rows([])
-        table = [head[0] + " results |", head[1] + " --- |"]
-        table += [row + f" {source} |" for r, source in nocrash for row in table_rows([r])[2:]]
-        if len(runs) == len(nocrash):
-            return "\n".join(table)
-        rows += ["", *table]
     return "\n".join(rows)

@@ -2,14 +2,14 @@
 town under unseen lighting, at three traffic levels.
 
     mjdrive evaluate --agent AGENT --protocol nocrash [--episodes N] [--seed S] --out DIR [--resume]
-    mjdrive.nocrash.nocrash(agent, episodes=20, seed=0, out=DIR)      # the same from Python
+    mjdrive.bench.nocrash.nocrash(agent, episodes=20, seed=0, out=DIR)      # the same from Python
 
 NoCrash trains in Town01 and tests in Town02 under weathers not seen in training, with empty,
 regular and dense traffic, and counts an episode a success when the agent reaches the goal
 within the time limit without any collision. Here:
 
-- town: `town02` (mjdrive.town.spec), a smaller layout than the training town01; routes are
-  the held-out random routes (`split="eval"`, mjdrive.route.EVAL_SEEDS: 20 routes, 210-430 m,
+- town: `town02` (mjdrive.sim.town.spec), a smaller layout than the training town01; routes are
+  the held-out random routes (`split="eval"`, mjdrive.rules.route.EVAL_SEEDS: 20 routes, 210-430 m,
   two to six turns each). Episode k of every level drives route EVAL_SEEDS[k % 20], so the
   three levels drive the same routes and differ only in traffic;
 - traffic levels (TRAFFIC): empty 0, regular 15, dense 70 other vehicles, NoCrash's Town02
@@ -31,7 +31,7 @@ within the time limit without any collision. Here:
   invasions, off-road driving and red lights do not fail it but lower the driving score.
   Episode k has seed SEED + k (the task's random state, so the traffic, and the expert's noise).
 
-results.json is the evaluator's (mjdrive.evaluate, schema mjdrive-results/1) with
+results.json is the evaluator's (mjdrive.bench.evaluate, schema mjdrive-results/1) with
 "protocol": "nocrash", the three levels as its tasks (nocrash_empty, nocrash_regular,
 nocrash_dense; "global" summarises them like any task), each episode record extended with
 `level`, `vehicles`, `lighting`, `route_seed` and `success`, and a "nocrash" section:
@@ -53,11 +53,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from mjdrive.errors import UsageError
-from mjdrive.evaluate import (Episode, Setup, _resume_from, camera_size_for, check_episodes, new_results,
+from mjdrive.utils.errors import UsageError
+from mjdrive.bench.evaluate import (Episode, Setup, _resume_from, camera_size_for, check_episodes, new_results,
                               run_plan)
-from mjdrive.route import EVAL_SEEDS
-from mjdrive.scoring import infractions_per_km_of
+from mjdrive.rules.route import EVAL_SEEDS
+from mjdrive.rules.scoring import infractions_per_km_of
 
 PROTOCOL = "nocrash"
 TOWN = "town02"
@@ -73,7 +73,7 @@ EPISODE_PROTOCOL = "leaderboard"  # what ends an episode and what it costs
 COLLISION = "collision_"  # any infraction kind with this prefix fails an episode
 SUCCESS = ("the route completed within the time limit with no collision_* infraction "
            "(lane invasions, off-road and red lights lower the driving score only)")
-# kinds counted in every summary, 0 included, beside mjdrive.infractions.KINDS
+# kinds counted in every summary, 0 included, beside mjdrive.rules.infractions.KINDS
 COUNTED_KINDS = ("collision_vehicle", "collision_pedestrian", "red_light")
 
 
@@ -119,7 +119,7 @@ def _stat(vals):
 
 
 def _known_kinds() -> list[str]:
-    from mjdrive.infractions import KINDS
+    from mjdrive.rules.infractions import KINDS
 
     return list(dict.fromkeys([*KINDS, *COUNTED_KINDS]))
 
@@ -175,7 +175,7 @@ def task_configs(camera_size, brake: bool) -> dict:
 def check_town() -> None:
     """town02 is a domain of the tasks and holds every held-out route."""
     import mjdrive.tasks
-    from mjdrive.route import random_route
+    from mjdrive.rules.route import random_route
 
     if TOWN not in mjdrive.tasks.DOMAINS:
         raise UsageError(f"the installed tasks have no domain {TOWN!r} (domains: {', '.join(mjdrive.tasks.DOMAINS)}); "
@@ -189,11 +189,11 @@ def nocrash(agent, episodes: int = DEFAULT_EPISODES, seed: int = 0, stochastic: 
             progress: bool = True, out=None, resume: bool = False) -> dict:
     """Run NoCrash (module docstring): `episodes` held-out routes at each traffic level in town02,
     under unseen lighting; returns the results dict (also OUT/results.json with `out`). Every
-    setting is checked before the first episode. Resumable like mjdrive.evaluate.evaluate: with
+    setting is checked before the first episode. Resumable like mjdrive.bench.evaluate.evaluate: with
     `resume=True` a run in OUT with the same agent and settings continues after its finished
     episodes; episode k of a level starts from the same state whether run fresh or resumed."""
     import mjdrive.tasks
-    from mjdrive.atomic import check_output_dir
+    from mjdrive.utils.atomic import check_output_dir
 
     episodes = check_episodes(episodes)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:

@@ -22,146 +22,14 @@ interrupted ones from their checkpoints, and may raise --interactions or add see
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import os
 import platform
 import time
 from pathlib import Path
 
-from mjdrive import atomic
-from mjdrive.errors import UsageError
-
-TASKS = ("short_route", "long_route")
-METHODS = ("bc", "gail", "bcgail")
-SCHEMA = "mjdrive-reproduction/2"  # 2: a run's "trained" is {"count", "unit"}, its evaluations' folder beside it
-# Fixed across sittings: changing one would mix incomparable runs in one report.
-PLAN_KEYS = ("task", "preset", "actors", "demonstrations", "bc_epochs", "eval_episodes", "generalisation_routes",
-             "timesteps_per_update")
-DEFAULT_INTERACTIONS = {"short_route": 200_000, "long_route": 1_500_000}
-
-
-@dataclasses.dataclass
-class ReproduceConfig:
-    task: str = "short_route"
-    """The paper's route: short_route (100 m, one turn) or long_route (2.5 km, four turns)."""
-    out: str = "runs/reproduce"
-    """Folder of the whole experiment; run the same command again to continue it."""
-    methods: tuple[str, ...] = METHODS
-    """Methods to run: bc, gail, bcgail."""
-    seeds: int = 3
-    """Seeds per method (0 .. N-1)."""
-    preset: str = "fast"
-    """Camera input: fast (96x54, a CPU) or paper (256x144, a GPU learner)."""
-    interactions: int = 0
-    """Environment steps per GAIL / BC-GAIL run; 0: 200,000 short, 1,500,000 long (the paper's long curves)."""
-    actors: int = 10
-    """Parallel actor processes per run (the paper: 10)."""
-    device: str = "cpu"
-    """Torch device of the learners: cpu, cuda or cuda:N."""
-    demonstrations: int = 10
-    """Expert demonstrations recorded (the paper: 10)."""
-    bc_epochs: int = 40
-    """BC epochs (the fast preset's 40), each over at most bc_samples_per_epoch samples."""
-    bc_samples_per_epoch: int = 5000
-    """Cap on BC's samples per epoch, so the long route's 50,000 samples cost what the short route's do."""
-    eval_episodes: int = 10
-    """Evaluation episodes per agent on the route, deterministic and stochastic each (the paper: 10)."""
-    generalisation_routes: int = 20
-    """Held-out random routes each agent drives (0: skip)."""
-    timesteps_per_update: int = 0
-    """Environment steps per update; 0: Table I's 2,400 (short) / 7,200 (long)."""
-    train: bool = True
-    """--no-train: record and train nothing; evaluate the runs that have finished their budget and
-    report them, with the unfinished ones listed at their progress (an interim report)."""
-    evaluate: bool = True
-    """--no-evaluate (with --no-train): run no evaluation either; report the evaluations already
-    complete on disk."""
-    backend: str = "local"
-    """Where the GAIL / BC-GAIL actors run: local (processes) or ray (Ray actors; docs/scaling.md)."""
-    ray_address: str = ""
-    """Ray cluster to join with --backend ray; empty: RAY_ADDRESS if set, else a local Ray."""
-
-    def resolved(self) -> "ReproduceConfig":
-        out = dataclasses.replace(self, methods=tuple(self.methods),
-                                  interactions=self.interactions or DEFAULT_INTERACTIONS.get(self.task, 0))
-        out.validate()
-        return out
-
-    def validate(self) -> None:
-        from mjdrive.agents.ppo import PRESETS
-
-        if self.task not in TASKS:
-            raise UsageError(f"reproduce runs the paper's routes {', '.join(TASKS)}, not {self.task!r}")
-        bad = [m for m in self.methods if m not in METHODS]
-        if bad or not self.methods or len(set(self.methods)) != len(self.methods):
-            raise UsageError(f"methods must be distinct names among {', '.join(METHODS)}, got {list(self.methods)}")
-        if self.preset not in PRESETS or self.preset == "state":
-            raise UsageError(f"preset must be fast or paper, got {self.preset!r}")
-        for name in ("seeds", "interactions", "actors", "demonstrations", "bc_epochs", "eval_episodes"):
-            if getattr(self, name) < 1:
-                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if not self.evaluate and self.train:
-            raise UsageError("--no-evaluate goes with --no-train (a training sitting evaluates what it trained)")
-        if self.generalisation_routes < 0 or self.bc_samples_per_epoch < 0 or self.timesteps_per_update < 0:
-            raise UsageError("generalisation_routes, bc_samples_per_epoch and timesteps_per_update must be >= 0")
-
-    @property
-    def camera_size(self):
-        from mjdrive.agents.ppo import PRESETS
-
-        return PRESETS[self.preset]
-
-    def learner_config(self, method: str, seed: int):
-        """The GAIL or BC-GAIL config of one run: Table I, with this experiment's budget."""
-        from mjdrive.agents.bcgail import BCGAILConfig
-        from mjdrive.agents.gail import GAILConfig
-
-        cls = {"gail": GAILConfig, "bcgail": BCGAILConfig}[method]
-        return cls(task=self.task, out=str(run_dir(self, method, seed)), dataset=str(dataset_path(self)),
-                   preset=self.preset, actors=self.actors, interactions=self.interactions, seed=seed,
-                   device=self.device, timesteps_per_update=self.timesteps_per_update, backend=self.backend,
-                   ray_address=self.ray_address).resolved()
-
-    def bc_config(self, seed: int):
-        from mjdrive.agents.bc import BCConfig
-
-        return BCConfig(dataset=str(dataset_path(self)), out=str(run_dir(self, "bc", seed)), epochs=self.bc_epochs,
-                        seed=seed, device=self.device, max_samples_per_epoch=self.bc_samples_per_epoch)
-
-
-def dataset_path(config: ReproduceConfig) -> Path:
-    return Path(config.out) / "data" / f"{config.task}_{config.preset}.h5"
-
-
-def run_dir(config: ReproduceConfig, method: str, seed: int) -> Path:
-    return Path(config.out) / method / f"seed{seed}"
-
-
-def stage_key(method: str, seed: int) -> str:
-    """A run's name in DIR/timings.json (`gail/seed0`); its evaluations are `eval/` + this."""
-    return f"{method}/seed{seed}"
-
-
-# -- the plan, kept across sittings -----------------------------------------------------------------
-def check_plan(config: ReproduceConfig) -> dict:
-    """Write DIR/plan.json on the first sitting; refuse a later one whose fixed settings differ."""
-    path = Path(config.out) / "plan.json"
-    now = {k: getattr(config, k) for k in PLAN_KEYS}
-    if path.exists():
-        try:
-            old = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise UsageError(f"{path} cannot be read ({exc}); use another --out") from exc
-        diff = [f"{k}: {old.get(k)!r} there, {now[k]!r} now" for k in PLAN_KEYS if old.get(k) != now[k]]
-        if diff:
-            raise UsageError(f"{config.out} holds an experiment with other settings ({'; '.join(diff)}); run it "
-                             "with its settings (only --interactions, --seeds, --methods and --device may change), "
-                             "or use another --out")
-        return old
-    atomic.write_json(path, now)
-    return now
-
+from mjdrive.utils import atomic
+from mjdrive.bench.reproduce_plan import ReproduceConfig, dataset_path, run_dir, stage_key, check_plan
 
 class Timings:
     """Seconds per stage, summed over sittings (an interrupted one included), in DIR/timings.json."""
@@ -186,7 +54,7 @@ class Timings:
 # -- the stages ----------------------------------------------------------------------------------------
 def ensure_dataset(config: ReproduceConfig, timings: Timings) -> Path:
     """The demonstrations: reused when a complete file of this task and camera size is there."""
-    from mjdrive.dataset import DatasetError, DemoDataset, record
+    from mjdrive.data.dataset import DatasetError, DemoDataset, record
 
     path = dataset_path(config)
     if path.exists():
@@ -266,7 +134,7 @@ def evaluate_agent(config: ReproduceConfig, method: str, seed: int, timings: Tim
     """The three evaluations of one agent's final policy; each reused when complete (with
     `evaluate` off, only those)."""
     from mjdrive.agents.checkpoint import CheckpointAgent
-    from mjdrive.evaluate import evaluate
+    from mjdrive.bench.evaluate import evaluate
 
     ckpt, trained = agent_checkpoint(config, method, seed)
     where = evaluation_dir(config, method, seed, trained)
@@ -313,7 +181,7 @@ def reproduce(config: ReproduceConfig) -> dict:
 
 
 def _reproduce(config: ReproduceConfig, out: Path) -> dict:
-    from mjdrive.reproduce_report import collect_results, write_report
+    from mjdrive.bench.reproduce_report import collect_results, write_report
 
     check_plan(config)
     timings = Timings(out)
@@ -347,7 +215,7 @@ def _reproduce(config: ReproduceConfig, out: Path) -> dict:
 
 def report_finished(config: ReproduceConfig, timings: Timings) -> dict:
     """--no-train: evaluate what has finished, report everything at its progress."""
-    from mjdrive.reproduce_report import collect_results, write_report
+    from mjdrive.bench.reproduce_report import collect_results, write_report
 
     out = Path(config.out)
     runs = [(m, s) for m in config.methods for s in range(config.seeds)]
@@ -374,36 +242,3 @@ def machine() -> dict:
     except OSError:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}
-
-
-# -- the command -----------------------------------------------------------------------------------
-def add_parser(sub) -> None:
-    """`mjdrive reproduce TASK --out DIR ...`, one option per ReproduceConfig field."""
-    from mjdrive.cli_config import add_config_arguments, field_docs
-
-    p = sub.add_parser("reproduce", help="the paper's experiment on one route: BC, GAIL, BC-GAIL over seeds, "
-                       "report and figures (resumable)",
-                       description="Run, or continue, the paper's experiment; DIR/report.md holds the result.")
-    p.add_argument("task", choices=TASKS, help=field_docs(ReproduceConfig)["task"])
-    add_config_arguments(p, ReproduceConfig, skip=("task",),
-                         choices={"methods": METHODS, "preset": ("fast", "paper")})
-    p.set_defaults(func=cmd_reproduce)
-
-
-def cmd_reproduce(args) -> int:
-    from mjdrive.cli_config import config_from_args
-
-    config = config_from_args(ReproduceConfig, args)
-    start = time.perf_counter()
-    results = reproduce(config)
-    out = Path(config.out)
-    promised = [out / n for n in ("results.json", "report.md", "curves.png")]
-    if any(m in results["methods"] for m in ("gail", "bcgail")):
-        promised += [out / "trajectories.png", out / "trajectories.rrd"]
-    print(f"done in {(time.perf_counter() - start) / 60:.1f} min ({results['total_time_s'] / 60:.1f} min over all sittings)")
-    from mjdrive.reproduce_report import main_table
-
-    print("\n".join(main_table(results)))
-    from mjdrive.commands import report_written
-
-    return report_written(promised)

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 import mjdrive
-from mjdrive import atomic
+from mjdrive.bench.reproduce_plan import SCHEMA, run_dir, stage_key
+from mjdrive.utils import atomic
 
 NAMES = {"bc": "BC", "gail": "GAIL", "bcgail": "BC-GAIL"}
 # The paper's reported figures (its text, Table/Figures 5-6, and its source's comments on wall-clock,
@@ -55,7 +56,7 @@ def pooled(evaluations: list[dict]) -> dict | None:
 
 
 def read_log(run: Path) -> list[dict]:
-    from mjdrive.atomic import read_jsonl
+    from mjdrive.utils.atomic import read_jsonl
 
     return read_jsonl(run / "log.jsonl")
 
@@ -71,7 +72,6 @@ def first_full_route(log: list[dict], maximum: int) -> dict | None:
 def time_spent(timings: dict, runs: list[dict]) -> float:
     """Seconds over all sittings. A learner run's log counts its training as it goes, so a sitting
     stopped mid-run (whose timing was never written) still counts; the larger of the two is taken."""
-    from mjdrive.reproduce import stage_key
 
     logged = {stage_key(r["method"], r["seed"]): r["train_wall_time_s"] or 0.0 for r in runs if r["method"] != "bc"}
     return sum(max(seconds, logged.pop(key, 0.0)) for key, seconds in timings.items()) + sum(logged.values())
@@ -79,8 +79,7 @@ def time_spent(timings: dict, runs: list[dict]) -> float:
 
 def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> dict:
     """results.json: every run, every evaluation summary, and per-method aggregates."""
-    from mjdrive.evaluate import git_commit
-    from mjdrive.reproduce import SCHEMA, run_dir, stage_key
+    from mjdrive.bench.evaluate import git_commit
 
     paper = PAPER[config.task]
     runs, methods = [], {}
@@ -163,28 +162,32 @@ def main_table(results: dict) -> list[str]:
     return rows
 
 
-def leaderboard_table(results: dict) -> list[str]:
-    rows = ["| method | policy | route completion % | infraction penalty | driving score | infractions / km |",
-            "| --- | --- | ---: | ---: | ---: | ---: |"]
+def _summary_rows(results: dict, header: list[str], kinds, row) -> list[str]:
+    """`header`, then `row(method name, kind, summary)` for each method's summary of each kind that exists."""
+    rows = list(header)
     for m, s in results["summary"].items():
-        for kind in ("deterministic", "stochastic"):
-            g = s[kind]
-            if g:
-                inf = "–" if g["infractions_per_km"] is None else f"{g['infractions_per_km']:.2f}"
-                rows.append(f"| {NAMES[m]} | {kind} | {ms(g['route_completion'])} | {ms(g['infraction_penalty'], 2)} "
-                            f"| {ms(g['driving_score'])} | {inf} |")
+        rows += [row(NAMES[m], kind, s[kind]) for kind in kinds if s[kind]]
     return rows
+
+
+def leaderboard_table(results: dict) -> list[str]:
+    def row(name, kind, g):
+        inf = "–" if g["infractions_per_km"] is None else f"{g['infractions_per_km']:.2f}"
+        return (f"| {name} | {kind} | {ms(g['route_completion'])} | {ms(g['infraction_penalty'], 2)} "
+                f"| {ms(g['driving_score'])} | {inf} |")
+
+    return _summary_rows(results, ["| method | policy | route completion % | infraction penalty | driving score | "
+                                   "infractions / km |", "| --- | --- | ---: | ---: | ---: | ---: |"],
+                         ("deterministic", "stochastic"), row)
 
 
 def generalisation_table(results: dict) -> list[str]:
-    rows = ["| method | paper score | route's maximum (mean) | route completion % | driving score |",
-            "| --- | ---: | ---: | ---: | ---: |"]
-    for m, s in results["summary"].items():
-        g = s["generalisation"]
-        if g:
-            rows.append(f"| {NAMES[m]} | {ms(g['paper_score'])} | {g['paper_score_max']['mean']:.1f} | {ms(g['route_completion'])} "
-                        f"| {ms(g['driving_score'])} |")
-    return rows
+    def row(name, kind, g):
+        return (f"| {name} | {ms(g['paper_score'])} | {g['paper_score_max']['mean']:.1f} | "
+                f"{ms(g['route_completion'])} | {ms(g['driving_score'])} |")
+
+    return _summary_rows(results, ["| method | paper score | route's maximum (mean) | route completion % | "
+                                   "driving score |", "| --- | ---: | ---: | ---: | ---: |"], ("generalisation",), row)
 
 
 def runs_table(results: dict) -> list[str]:
@@ -251,8 +254,7 @@ def curves_png(config, results: dict, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mjdrive.reproduce import run_dir
-    from mjdrive.viz import save_figure, styled_axes
+    from mjdrive.viz.figures import save_figure, styled_axes
 
     colours = {"gail": "tab:blue", "bcgail": "tab:red", "bc": "0.3"}
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 6.5), dpi=100, sharex=True)
@@ -301,8 +303,7 @@ def trajectory_figures(config, results: dict, out: Path) -> list[Path]:
     from mjdrive.agents.checkpoint import load_checkpoint
     from mjdrive.agents.report import write_training_rrd
     from mjdrive.tasks import road_network
-    from mjdrive.reproduce import run_dir
-    from mjdrive.viz import error_map_png
+    from mjdrive.viz.figures import error_map_png
 
     method = next((m for m in ("bcgail", "gail") if m in results["methods"]), None)
     if method is None or not (run_dir(config, method, 0) / "last.pt").exists():
@@ -314,7 +315,7 @@ def trajectory_figures(config, results: dict, out: Path) -> list[Path]:
     episodes = [{"trajectory": e["trajectory"], "infractions": e["infractions"],
                  "agent": f"update {e['update']} ({e['interactions']:,} interactions): "
                           f"{e['paper_score']}/{e['paper_score_max']}"} for e in chosen]
-    from mjdrive.route import ROUTES
+    from mjdrive.rules.route import ROUTES
 
     net = road_network("town01")
     png = error_map_png(net, episodes, out / "trajectories.png", route=ROUTES[config.task](net), task=config.task,

@@ -33,48 +33,23 @@ def _float(text: str) -> float:
     return value
 
 
-def positive_int(text: str) -> int:
-    value = _int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
-    return value
+def _checked(name: str, parse, ok, want: str):
+    """An argparse type: `parse` the text, then refuse a value for which `ok` fails, saying what it must be."""
+    def check(text: str):
+        value = parse(text)
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"{value} must be {want}")
+        return value
+
+    check.__name__ = check.__qualname__ = name  # argparse names the type in some messages
+    return check
 
 
-def nonneg_int(text: str) -> int:
-    value = _int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} must be 0 or more")
-    return value
-
-
-def finite_float(text: str) -> float:
-    return _float(text)
-
-
-def nonneg_float(text: str) -> float:
-    value = _float(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} must be 0 or more")
-    return value
-
-
-def positive_float(text: str) -> float:
-    value = _float(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{value} must be greater than 0")
-    return value
-
-
-def probability(text: str) -> float:
-    value = _float(text)
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"{value} must be between 0 and 1")
-    return value
-
-
-def camera_dim(text: str) -> int:
-    """An image width or height: the cameras need at least 8 pixels (CameraConfig)."""
-    value = _int(text)
-    if value < 8:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 8 pixels")
-    return value
+positive_int = _checked("positive_int", _int, lambda v: v >= 1, "at least 1")
+nonneg_int = _checked("nonneg_int", _int, lambda v: v >= 0, "0 or more")
+finite_float = _checked("finite_float", _float, lambda v: True, "finite")
+nonneg_float = _checked("nonneg_float", _float, lambda v: v >= 0, "0 or more")
+positive_float = _checked("positive_float", _float, lambda v: v > 0, "greater than 0")
+probability = _checked("probability", _float, lambda v: 0.0 <= v <= 1.0, "between 0 and 1")
+# an image width or height: the cameras need at least 8 pixels (CameraConfig)
+camera_dim = _checked("camera_dim", _int, lambda v: v >= 8, "at least 8 pixels")

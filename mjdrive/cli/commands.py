@@ -6,35 +6,14 @@ import json
 import sys
 from pathlib import Path
 
-from mjdrive.cli_types import camera_dim, nonneg_float, nonneg_int, positive_float, positive_int
-from mjdrive.errors import StateError, UsageError
-
-
-def _wrote(*paths) -> None:
-    """Print `wrote P` only for files that exist; a promised file that is missing is an error."""
-    missing = [str(p) for p in paths if not Path(p).is_file()]
-    if missing:
-        raise StateError(f"expected output file(s) {', '.join(missing)} were not written")
-    for p in paths:
-        print(f"wrote {p}")
-
-
-def report_written(paths) -> int:
-    """Print `wrote P` for each promised file that exists and name the missing ones; the exit
-    status: 1 if any is missing (finished work is still listed), else 0."""
-    missing = [p for p in paths if not Path(p).exists()]
-    for p in paths:
-        if Path(p).exists():
-            print(f"wrote {p}")
-    if missing:
-        print(f"error: missing {', '.join(map(str, missing))}", file=sys.stderr)
-        return 1
-    return 0
+from mjdrive.cli.arg_types import camera_dim, nonneg_float, nonneg_int, positive_float, positive_int
+from mjdrive.cli.output import wrote
+from mjdrive.utils.errors import UsageError
 
 
 def cmd_record(args) -> int:
-    from mjdrive.atomic import check_output_file
-    from mjdrive.dataset import record
+    from mjdrive.utils.atomic import check_output_file
+    from mjdrive.data.dataset import record
 
     check_output_file(args.out)
     summary = record(args.task, args.episodes, args.out, seed=args.seed, camera_size=(args.width, args.height),
@@ -65,7 +44,7 @@ def add_subcommands(sub) -> None:
     p.add_argument("--no-cameras", action="store_true", help="state only (no images)")
     import argparse
 
-    from mjdrive.dataset import DEFAULT_QUALITY
+    from mjdrive.data.dataset import DEFAULT_QUALITY
 
     def jpeg_quality(text: str) -> int:  # refused here, before the first episode is driven
         value = positive_int(text)
@@ -83,24 +62,40 @@ def add_subcommands(sub) -> None:
     add_more_subcommands(sub)
     add_train_subcommands(sub)
     add_demo_subcommand(sub)
-    from mjdrive.export import add_export_subcommand  # `mjdrive export --minari NAME`
+    add_export_subcommand(sub)  # `mjdrive export --minari NAME`
 
-    add_export_subcommand(sub)
+
+def cmd_export(args) -> int:
+    from mjdrive.data.export import export_minari
+
+    summary = export_minari(args.dataset, args.minari)
+    print(f"exported {summary['episodes']} episodes, {summary['steps']} steps of {args.dataset} to Minari "
+          f"dataset {summary['name']}; open it with minari.load_dataset({summary['name']!r})")
+    return 0
+
+
+def add_export_subcommand(sub) -> None:
+    p = sub.add_parser("export", help="export demonstrations to another format (Minari)")
+    p.add_argument("--minari", required=True, metavar="NAME",
+                   help="Minari dataset id to create, e.g. mjdrive/short_route-v0 (state only)")
+    p.add_argument("--dataset", default="out/demo/data/short_route_fast.h5",
+                   help="the mjdrive dataset file (default: the one `mjdrive demo` records)")
+    p.set_defaults(func=cmd_export)
 
 
 def _logger(args):
     if not (args.rrd or args.spawn or args.connect):
         return None
-    from mjdrive.viz import RerunLogger
+    from mjdrive.viz.rrd import RerunLogger
 
     return RerunLogger(rrd=args.rrd, spawn=args.spawn, connect=args.connect)
 
 
 def cmd_evaluate(args) -> int:
-    from mjdrive.atomic import check_output_dir, check_output_file
-    from mjdrive.evaluate import AgentCallError, AgentError, check_tasks, evaluate, format_table, load_agent
+    from mjdrive.utils.atomic import check_output_dir, check_output_file
+    from mjdrive.bench.evaluate import AgentCallError, AgentError, check_tasks, evaluate, format_table, load_agent
     from mjdrive.tasks import road_network
-    from mjdrive.viz import error_map_png
+    from mjdrive.viz.figures import error_map_png
 
     # every argument is checked before the first episode, so a typo in the last task name
     # does not cost the episodes of the first
@@ -122,7 +117,7 @@ def cmd_evaluate(args) -> int:
     logger = _logger(args)
     try:
         if nocrash:
-            from mjdrive import nocrash as nc
+            from mjdrive.bench import nocrash as nc
 
             results = nc.nocrash(agent, episodes=args.episodes or nc.DEFAULT_EPISODES, seed=args.seed,
                                  stochastic=args.stochastic, logger=logger, out=out, resume=args.resume)
@@ -151,7 +146,7 @@ def cmd_evaluate(args) -> int:
                             out / "error_map.png", title="trajectories and infractions",
                             task=", ".join(results["tasks"]))
         print(format_table(results))
-    _wrote(results_path, png, *([args.rrd] if args.rrd else []))
+    wrote(results_path, png, *([args.rrd] if args.rrd else []))
     return 0
 
 
@@ -163,17 +158,17 @@ def _read_json(path):
 
 
 def cmd_leaderboard(args) -> int:
-    from mjdrive.evaluate import leaderboard
+    from mjdrive.bench.leaderboard import leaderboard
 
     print(leaderboard(args.results))
     return 0
 
 
 def cmd_view(args) -> int:
-    from mjdrive.dataset import DemoDataset
+    from mjdrive.data.dataset import DemoDataset
     from mjdrive.tasks import road_network
-    from mjdrive.route import ROUTES
-    from mjdrive.viz import RerunLogger
+    from mjdrive.rules.route import ROUTES
+    from mjdrive.viz.rrd import RerunLogger
 
     ds = DemoDataset(args.dataset)
     if not 0 <= args.episode < ds.n_episodes:
@@ -214,11 +209,11 @@ def add_more_subcommands(sub) -> None:
     p.add_argument("--protocol", choices=["leaderboard", "paper", "nocrash"], default="leaderboard",
                    help="leaderboard: CARLA rules, drive on after collisions/invasions; paper: end at the first; "
                         "nocrash: CARLA's NoCrash, held-out routes in town02 under unseen lighting with empty, "
-                        "regular (15) and dense (70) traffic, success rate per level (mjdrive/nocrash.py)")
+                        "regular (15) and dense (70) traffic, success rate per level (mjdrive/bench/nocrash.py)")
     p.add_argument("--out", required=True, help="folder for results.json, error_map.png (and error.log)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted or failed run in --out after its finished episodes")
-    from mjdrive.evaluate import DEFAULT_ACT_TIMEOUT, SETUP_TIMEOUT
+    from mjdrive.bench.evaluate import DEFAULT_ACT_TIMEOUT, SETUP_TIMEOUT
 
     p.add_argument("--act-timeout", type=positive_float, default=DEFAULT_ACT_TIMEOUT,
                    help=f"seconds an agent file's act() or reset() may take before the run fails with a timeout "
@@ -247,8 +242,8 @@ def cmd_train(args) -> int:
 
     from mjdrive.agents.bc import PRESETS, BCConfig, train_bc
     from mjdrive.agents.device import resolve_device
-    from mjdrive.atomic import check_output_dir
-    from mjdrive.cli_config import config_from_args
+    from mjdrive.utils.atomic import check_output_dir
+    from mjdrive.cli.config import config_from_args
 
     check_output_dir(args.out)
     config = config_from_args(BCConfig, args, epochs=args.epochs or PRESETS[args.preset]["epochs"],
@@ -256,13 +251,13 @@ def cmd_train(args) -> int:
     summary = train_bc(config)
     print(f"config: {json.dumps(dataclasses.asdict(config))}")
     print(f"best validation loss {summary['best_val_loss']:.4f}; {summary['samples_per_s']:.0f} samples/s")
-    _wrote(summary["best"], summary["log"], summary["curve"])
+    wrote(summary["best"], summary["log"], summary["curve"])
     return 0
 
 
 def add_train_subcommands(sub) -> None:
     from mjdrive.agents.bc_config import PRESETS, BCConfig  # torch-free
-    from mjdrive.cli_config import add_config_arguments
+    from mjdrive.cli.config import add_config_arguments
 
     p = sub.add_parser("train", help="train an agent from demonstrations")
     algo = p.add_subparsers(dest="algorithm", required=True)
@@ -275,13 +270,13 @@ def add_train_subcommands(sub) -> None:
                         "sets the default epochs [default: fast]")
     b.set_defaults(func=cmd_train)
 
-    from mjdrive.train_commands import add_rl_parsers  # ppo, gail, bcgail
+    from mjdrive.cli.train_commands import add_rl_parsers  # ppo, gail, bcgail
 
     add_rl_parsers(algo)
 
 
 def cmd_demo(args) -> int:
-    from mjdrive.demo import run_demo
+    from mjdrive.bench.demo import run_demo
 
     run_demo(args.out, episodes=args.episodes, eval_episodes=args.eval_episodes, epochs=args.epochs or None,
              seed=args.seed)

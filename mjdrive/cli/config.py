@@ -16,7 +16,7 @@ import inspect
 import os
 import typing
 
-from mjdrive.cli_types import finite_float, nonneg_int
+from mjdrive.cli.arg_types import finite_float, nonneg_int
 
 
 def field_docs(cls) -> dict[str, str]:
@@ -49,8 +49,8 @@ def show_default(value) -> str:
 
 
 def _actors_note() -> str:
-    from mjdrive.actors import MAX_ACTORS_ENV, actor_limit
-    from mjdrive.errors import UsageError
+    from mjdrive.actors.local import MAX_ACTORS_ENV, actor_limit
+    from mjdrive.utils.errors import UsageError
 
     try:
         limit, rule = actor_limit()
@@ -61,11 +61,11 @@ def _actors_note() -> str:
 
 
 def check_actors(values: dict) -> None:
-    """`actors` against this machine's limit (mjdrive.actors.actor_limit), unless they run on a Ray
+    """`actors` against this machine's limit (mjdrive.actors.local.actor_limit), unless they run on a Ray
     cluster (--backend ray with --ray-address or RAY_ADDRESS), whose CPUs RayActors checks."""
     if "actors" not in values:
         return
-    from mjdrive.actors import check_actor_count
+    from mjdrive.actors.local import check_actor_count
 
     cluster = values.get("backend") == "ray" and (values.get("ray_address") or os.environ.get("RAY_ADDRESS"))
     if not cluster:

@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 import mjdrive  # noqa: F401  (chooses the GL backend first)
-from mjdrive._installed import check as _check_installed
-from mjdrive.cli_types import camera_dim
+from mjdrive.utils.installed import check as _check_installed
+from mjdrive.cli.arg_types import camera_dim
 
 _check_installed()  # before anything reads mjdrive's attributes
 
@@ -18,7 +18,7 @@ _check_installed()  # before anything reads mjdrive's attributes
 def _save_png(path: Path, image) -> None:
     from PIL import Image
 
-    from mjdrive import atomic
+    from mjdrive.utils import atomic
 
     atomic.replace_with(path, lambda tmp: Image.fromarray(image).save(tmp, format="PNG"))
 
@@ -27,9 +27,9 @@ def cmd_snapshot(args) -> int:
     """Render the three cameras, the chase view and a top-down map of a town with the car."""
     import numpy as np
 
-    from mjdrive.route import long_route
-    from mjdrive.sensors import CameraConfig, CameraRig, RenderQuality, render_view
-    from mjdrive.world import World
+    from mjdrive.rules.route import long_route
+    from mjdrive.sim.sensors import CameraConfig, CameraRig, RenderQuality, render_view
+    from mjdrive.sim.world import World
 
     quality = RenderQuality.pretty() if args.pretty else RenderQuality()
     cams = CameraConfig(width=args.width, height=args.height)
@@ -120,12 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "ids, and per task its towns, tags and gymnasium id")
     p.set_defaults(func=cmd_tasks)
 
-    from mjdrive import commands  # the data, evaluation and training commands
+    from mjdrive.cli import commands  # the data, evaluation and training commands
 
     commands.add_subcommands(sub)
-    from mjdrive import reproduce
+    from mjdrive.cli import reproduce_commands
 
-    reproduce.add_parser(sub)
+    reproduce_commands.add_parser(sub)
     return parser
 
 
@@ -135,9 +135,9 @@ RESUME = {"reproduce": "run the same command again to resume", "train": "run the
 
 
 def main(argv=None) -> int:
-    from mjdrive.atomic import disk_full, is_disk_full
-    from mjdrive.errors import MjdriveError
-    from mjdrive.interrupt import sigterm_raises, stop_signal
+    from mjdrive.utils.atomic import disk_full, is_disk_full
+    from mjdrive.utils.errors import MjdriveError
+    from mjdrive.utils.interrupt import sigterm_raises, stop_signal
 
     args = build_parser().parse_args(argv)
     with sigterm_raises():

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mjdrive import atomic
-from mjdrive.cli_config import add_config_arguments, config_from_args
-from mjdrive.commands import report_written
+from mjdrive.utils import atomic
+from mjdrive.cli.config import add_config_arguments, config_from_args
+from mjdrive.cli.output import report_written
 
 HELP = {
     "ppo": "PPO on the task's dense reward (points crossed): a baseline and a check of PPO",
@@ -44,7 +44,7 @@ def _choices() -> dict:
 def check_demonstrations(config, allow_other_task: bool) -> None:
     """The dataset opened (and so verified) and its task compared with the run's, before the
     first actor starts."""
-    from mjdrive.dataset import DemoDataset, check_task
+    from mjdrive.data.dataset import DemoDataset, check_task
 
     ds = DemoDataset(config.dataset)
     try:

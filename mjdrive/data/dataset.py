@@ -65,10 +65,10 @@ from pathlib import Path
 import numpy as np
 
 import mjdrive
-from mjdrive import atomic
-from mjdrive.atomic import check_output_file
-from mjdrive.errors import MissingFileError, UsageError
-from mjdrive.versions import package_versions
+from mjdrive.utils import atomic
+from mjdrive.utils.atomic import check_output_file
+from mjdrive.utils.errors import MissingFileError, UsageError
+from mjdrive.utils.versions import package_versions
 
 FORMAT, VERSION = "mjdrive-demos", 2
 READABLE_VERSIONS = (1, 2)
@@ -432,9 +432,9 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
     check_output_file(out)
     check_codec(codec, quality)
     import mjdrive.tasks
-    from mjdrive.expert import Expert, ExpertConfig
-    from mjdrive.scoring import paper_score
-    from mjdrive.sensors import CameraConfig
+    from mjdrive.data.expert import Expert, ExpertConfig
+    from mjdrive.rules.scoring import paper_score
+    from mjdrive.sim.sensors import CameraConfig
     from tqdm import tqdm
 
     env = mjdrive.tasks.load(task, seed=seed, cameras=cameras, camera_size=camera_size)
@@ -482,7 +482,7 @@ def recode(src, dst, codec: str | None = None, quality: int = DEFAULT_QUALITY) -
     without driving again. Episodes, seeds, infractions and the recording's attrs are kept."""
     from types import SimpleNamespace
 
-    from mjdrive.expert import ExpertConfig
+    from mjdrive.data.expert import ExpertConfig
 
     check_output_file(dst)
     check_codec(codec, quality)

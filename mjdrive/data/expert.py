@@ -21,11 +21,11 @@ import math
 
 import numpy as np
 
-from mjdrive.car import LENGTH as EGO_LENGTH
-from mjdrive.car import MAX_STEER, WHEELBASE
-from mjdrive.route import JUNCTION_OPTIONS, RoadOption
-from mjdrive.town.geometry import wrap_angle
-from mjdrive.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH, holds_at_light
+from mjdrive.sim.car import LENGTH as EGO_LENGTH
+from mjdrive.sim.car import MAX_STEER, WHEELBASE
+from mjdrive.rules.route import JUNCTION_OPTIONS, RoadOption
+from mjdrive.sim.town.geometry import wrap_angle
+from mjdrive.sim.traffic import VEHICLE_LENGTH, VEHICLE_WIDTH, holds_at_light
 
 
 def route_half_width(task) -> float:

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mjdrive.dataset import DemoDataset
-from mjdrive.errors import UsageError
+from mjdrive.data.dataset import DemoDataset
+from mjdrive.utils.errors import UsageError
 
 GYM_IDS = {"short_route": "mjdrive/ShortRoute-v0", "long_route": "mjdrive/LongRoute-v0",
            "random_route": "mjdrive/RandomRoute-v0"}
@@ -72,19 +72,3 @@ def export_minari(dataset, name: str) -> dict:
                     f"exported from {Path(dataset).name} ({ds.fingerprint})")
     ds.close()
     return {"name": name, "episodes": int(out.total_episodes), "steps": int(out.total_steps)}
-
-
-def cmd_export(args) -> int:
-    summary = export_minari(args.dataset, args.minari)
-    print(f"exported {summary['episodes']} episodes, {summary['steps']} steps of {args.dataset} to Minari "
-          f"dataset {summary['name']}; open it with minari.load_dataset({summary['name']!r})")
-    return 0
-
-
-def add_export_subcommand(sub) -> None:
-    p = sub.add_parser("export", help="export demonstrations to another format (Minari)")
-    p.add_argument("--minari", required=True, metavar="NAME",
-                   help="Minari dataset id to create, e.g. mjdrive/short_route-v0 (state only)")
-    p.add_argument("--dataset", default="out/demo/data/short_route_fast.h5",
-                   help="the mjdrive dataset file (default: the one `mjdrive demo` records)")
-    p.set_defaults(func=cmd_export)

@@ -13,9 +13,9 @@ import dataclasses
 
 import numpy as np
 
-from mjdrive import car
-from mjdrive.traffic import RED
-from mjdrive.route import ProgressTracker, Route
+from mjdrive.sim import car
+from mjdrive.sim.traffic import RED
+from mjdrive.rules.route import ProgressTracker, Route
 
 COLLISION_LAYOUT = "collision_layout"  # buildings, curbs, anything static
 COLLISION_VEHICLE = "collision_vehicle"  # another vehicle (traffic)

@@ -13,10 +13,10 @@ import math
 
 import numpy as np
 
-from mjdrive.town.geometry import Polyline, wrap_angle
-from mjdrive.town.network import Node, RoadNetwork
-from mjdrive.town.spec import get_town
-from mjdrive.errors import UsageError
+from mjdrive.sim.town.geometry import Polyline, wrap_angle
+from mjdrive.sim.town.network import Node, RoadNetwork
+from mjdrive.sim.town.spec import get_town
+from mjdrive.utils.errors import UsageError
 
 STRAIGHT_THRESHOLD = math.radians(35.0)  # junction heading change below this is STRAIGHT
 

@@ -15,7 +15,7 @@ import dataclasses
 
 import numpy as np
 
-from mjdrive.route import ProgressTracker, Route
+from mjdrive.rules.route import ProgressTracker, Route
 
 # CARLA leaderboard 2.0 penalty coefficients by infraction kind. Lane invasion and off-road are
 # CARLA's "outside route lanes": they scale P by (1 - fraction of the route driven outside).
@@ -40,7 +40,7 @@ class EpisodeRecord:
     route: Route
     positions: np.ndarray  # (T, 2) car position after each control step
     times: np.ndarray  # (T,) simulation time, seconds
-    infractions: list  # of mjdrive.infractions.Infraction or dicts with kind/step/position
+    infractions: list  # of mjdrive.rules.infractions.Infraction or dicts with kind/step/position
     start_index: int = 0  # dense point the episode started at
     outside_lanes_m: float = 0.0  # metres driven outside the route lanes
 

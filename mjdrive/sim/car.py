@@ -8,7 +8,7 @@ import xml.etree.ElementTree as ET
 from importlib import resources
 
 import numpy as np
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 
 WHEELBASE = 2.70
 TRACK = 1.60

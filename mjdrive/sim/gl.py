@@ -7,7 +7,7 @@ to OSMesa when no EGL library is installed.
 
 from __future__ import annotations
 
-from mjdrive.errors import MjdriveError, UsageError
+from mjdrive.utils.errors import MjdriveError, UsageError
 
 import ctypes.util
 import os

@@ -11,7 +11,7 @@ Processes started with "spawn" or "forkserver" import mjdrive afresh and render 
 
 from __future__ import annotations
 
-from mjdrive.errors import MjdriveError, UsageError
+from mjdrive.utils.errors import MjdriveError
 
 import os
 

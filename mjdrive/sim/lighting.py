@@ -1,6 +1,6 @@
 """Lighting conditions for the generalisation protocol: headlight, sun, sky and fog.
 
-    from mjdrive.lighting import lighting
+    from mjdrive.sim.lighting import lighting
     light = lighting("dusk")                 # or "default", "noon", "overcast"
     light = lighting("random", rng=7)        # drawn from RANDOM_RANGES, same seed -> same Lighting
     ...
@@ -9,10 +9,10 @@
     renderer.update_scene(data, camera=...)
     renderer.render()
 
-"default" is the look the world XML compiles to (`mjdrive.world.build_world_xml`,
-`mjdrive.town.mjcf.build_town_mjcf`), exactly: applying it restores every value another
+"default" is the look the world XML compiles to (`mjdrive.sim.world.build_world_xml`,
+`mjdrive.sim.town.mjcf.build_town_mjcf`), exactly: applying it restores every value another
 preset changed. Compiled models are shared between environments of one process
-(`mjdrive.world.compiled_model` is cached), so a lighting is applied to the model right before
+(`mjdrive.sim.world.compiled_model` is cached), so a lighting is applied to the model right before
 each render and sets every value it touches; `apply` costs about 10 microseconds and
 `apply_renderer` about 3 when the fog is unchanged (2 busy CPU cores).
 
@@ -50,8 +50,8 @@ import weakref
 
 import numpy as np
 
-from mjdrive.errors import UnknownNameError, UsageError
-from mjdrive.interrupt import raise_if_stopping
+from mjdrive.utils.errors import UnknownNameError, UsageError
+from mjdrive.utils.interrupt import raise_if_stopping
 
 LIGHTINGS = ("default", "noon", "dusk", "overcast", "random")
 

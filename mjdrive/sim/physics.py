@@ -30,7 +30,7 @@ from __future__ import annotations
 from dm_control import mujoco
 from dm_control.rl import control
 
-from mjdrive.world import World, compiled_model
+from mjdrive.sim.world import World, compiled_model
 
 
 def interpolate_poses(start, end, n: int):
@@ -39,7 +39,7 @@ def interpolate_poses(start, end, n: int):
     goes straight to its new pose."""
     import numpy as np
 
-    from mjdrive.traffic import yaw_quaternions
+    from mjdrive.sim.traffic import yaw_quaternions
 
     delta = end - start
     delta[:, 3] = (delta[:, 3] + np.pi) % (2 * np.pi) - np.pi

@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 
-from mjdrive import glcheck
-from mjdrive._gl import check_rendering_possible, rendering_error
-from mjdrive.errors import UsageError
+from mjdrive.sim import glcheck
+from mjdrive.sim.gl import check_rendering_possible, rendering_error
+from mjdrive.utils.errors import UsageError
 
 CAMERA_NAMES = ("cam_left", "cam_center", "cam_right")
 # Draw distance of the other vehicles and the signal heads, metres: a car at 150 m is about two
@@ -207,8 +207,8 @@ class ChunkCuller:
     def __init__(self, model, config: CameraConfig, max_range: float = 300.0, small_range: float = SMALL_RANGE):
         import mujoco
 
-        from mjdrive.town.mjcf import CHUNK_PREFIX
-        from mjdrive.traffic_mjcf import SIGNAL_PREFIX, VEHICLE_PREFIX
+        from mjdrive.sim.town.mjcf import CHUNK_PREFIX
+        from mjdrive.sim.traffic_mjcf import SIGNAL_PREFIX, VEHICLE_PREFIX
 
         names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(model.ngeom)]
         self.ids = np.array([g for g, n in enumerate(names) if n.startswith(CHUNK_PREFIX)], dtype=int)

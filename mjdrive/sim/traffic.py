@@ -27,11 +27,11 @@ import math
 
 import numpy as np
 
-from mjdrive.car import LENGTH as EGO_LENGTH
-from mjdrive.car import WIDTH as EGO_WIDTH
-from mjdrive.errors import UsageError
-from mjdrive.town.geometry import wrap_angle
-from mjdrive.town.network import Node, RoadNetwork
+from mjdrive.sim.car import LENGTH as EGO_LENGTH
+from mjdrive.sim.car import WIDTH as EGO_WIDTH
+from mjdrive.utils.errors import UsageError
+from mjdrive.sim.town.geometry import wrap_angle
+from mjdrive.sim.town.network import Node, RoadNetwork
 
 GREEN, AMBER, RED = "green", "amber", "red"
 SIGNAL_STATES = (GREEN, AMBER, RED)

@@ -14,8 +14,8 @@ import math
 
 import numpy as np
 
-from mjdrive.town.meshes import MeshBuilder
-from mjdrive.traffic import AMBER, GREEN, HIDDEN_Z, RED, SIGNAL_STATES, VEHICLE_HEIGHT, VEHICLE_LENGTH, VEHICLE_WIDTH, TrafficLights
+from mjdrive.sim.town.meshes import MeshBuilder
+from mjdrive.sim.traffic import AMBER, GREEN, HIDDEN_Z, RED, SIGNAL_STATES, VEHICLE_HEIGHT, VEHICLE_LENGTH, VEHICLE_WIDTH, TrafficLights
 
 VEHICLE_PREFIX = "traffic_"
 SIGNAL_PREFIX = "signal_"

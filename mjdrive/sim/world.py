@@ -8,13 +8,13 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from mjdrive import car as car_lib
-from mjdrive.sensors import CameraConfig, RenderQuality, camera_xml
-from mjdrive.town.mjcf import build_town_mjcf
-from mjdrive.town.network import RoadNetwork
-from mjdrive.town.spec import TownSpec, get_town
-from mjdrive.traffic import yaw_quaternions
-from mjdrive.traffic_mjcf import VEHICLE_PREFIX
+from mjdrive.sim import car as car_lib
+from mjdrive.sim.sensors import CameraConfig, RenderQuality, camera_xml
+from mjdrive.sim.town.mjcf import build_town_mjcf
+from mjdrive.sim.town.network import RoadNetwork
+from mjdrive.sim.town.spec import TownSpec, get_town
+from mjdrive.sim.traffic import yaw_quaternions
+from mjdrive.sim.traffic_mjcf import VEHICLE_PREFIX
 
 CONTROL_HZ = 10
 # 10 ms with the implicit-fast integrator is stable for the car's contacts and stiff steering
@@ -40,8 +40,8 @@ def build_world_xml(spec: TownSpec, cameras: CameraConfig = CameraConfig(),
     traffic: the number of other vehicles (mocap bodies); lights: signal heads at the signalled
     stop lines (drawn only, so only with visuals). With neither, the document is the paper's
     empty town, byte for byte."""
-    from mjdrive.traffic import TrafficLights
-    from mjdrive.traffic_mjcf import signal_heads, vehicle_bodies, vehicle_meshes
+    from mjdrive.sim.traffic import TrafficLights
+    from mjdrive.sim.traffic_mjcf import signal_heads, vehicle_bodies, vehicle_meshes
 
     net = RoadNetwork(spec)
     town = build_town_mjcf(net, visuals)

@@ -13,7 +13,7 @@ import fcntl
 import json
 import os
 from pathlib import Path
-from mjdrive.errors import DiskFullError, UsageError
+from mjdrive.utils.errors import DiskFullError, UsageError
 
 LOCK_NAME = ".mjdrive.lock"
 

@@ -16,7 +16,7 @@ import signal
 import sys
 import threading
 
-from mjdrive.errors import Terminated
+from mjdrive.utils.errors import Terminated
 
 RETRY_S = 0.01
 

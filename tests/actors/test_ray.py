@@ -15,10 +15,10 @@ import torch
 
 ray = pytest.importorskip("ray", reason='the Ray backend needs pip install "mjdrive[ray]" (setup.sh installs it)')
 
-from mjdrive.actors import Actors, ActorSpec  # noqa: E402
+from mjdrive.actors.local import Actors, ActorSpec  # noqa: E402
 from mjdrive.agents.networks import PolicyNetwork, to_tensors  # noqa: E402
 from mjdrive.agents.rollout import collect  # noqa: E402
-from mjdrive.ray_actors import RayActors  # noqa: E402
+from mjdrive.actors.ray import RayActors  # noqa: E402
 
 MJDRIVE = [sys.executable, "-m", "mjdrive.cli"]
 TINY = ["--preset", "state", "--actors", "2", "--timesteps-per-update", "200", "--minibatch-size", "100",

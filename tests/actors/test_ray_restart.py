@@ -18,10 +18,10 @@ import torch
 
 ray = pytest.importorskip("ray", reason='the Ray backend needs pip install "mjdrive[ray]" (setup.sh installs it)')
 
-from mjdrive.actors import Actors, ActorSpec  # noqa: E402
+from mjdrive.actors.local import Actors, ActorSpec  # noqa: E402
 from mjdrive.agents.networks import PolicyNetwork  # noqa: E402
 from mjdrive.agents.rollout import collect  # noqa: E402
-from mjdrive.ray_actors import RayActors  # noqa: E402
+from mjdrive.actors.ray import RayActors  # noqa: E402
 
 SPECS = [ActorSpec("short_route", k, dict(cameras=False, camera_size=None, mode="training", protocol="paper"))
          for k in range(2)]

@@ -9,7 +9,7 @@ import torch
 from mjdrive.agents.bc import BCConfig, train_bc
 from mjdrive.agents.checkpoint import CheckpointAgent, load_checkpoint
 from mjdrive.agents.networks import Discriminator, PolicyNetwork, to_tensors
-from mjdrive.dataset import DemoDataset, record
+from mjdrive.data.dataset import DemoDataset, record
 
 FAST = (96, 54)
 

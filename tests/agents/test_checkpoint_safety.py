@@ -84,3 +84,27 @@ def test_actor_snapshots_of_every_task_survive_a_checkpoint(name, tmp_path):
         x, y = env.step(a), other.step(a)
         assert x.step_type == y.step_type and x.reward == y.reward
         assert all(np.array_equal(x.observation[k], y.observation[k]) for k in x.observation)
+
+
+def test_a_checkpoint_written_before_the_subpackages_still_loads(town01, tmp_path, monkeypatch):
+    """Snapshots pickled Route, Polyline, Lighting ... under mjdrive.route, mjdrive.town.geometry,
+    mjdrive.lighting: write one as those did, then read it with today's module paths."""
+    import types
+
+    from mjdrive.rules.route import RoadOption, short_route
+    from mjdrive.sim.lighting import lighting
+
+    route, light = short_route(town01), lighting("dusk")
+    old = {"mjdrive.route": (type(route), RoadOption), "mjdrive.town.geometry": (type(route.path),),
+           "mjdrive.lighting": (type(light),)}
+    for module, classes in old.items():
+        monkeypatch.setitem(sys.modules, module, types.SimpleNamespace(**{c.__qualname__: c for c in classes}))
+        for c in classes:
+            monkeypatch.setattr(c, "__module__", module)
+    path = tmp_path / "old.pt"
+    torch.save({"format": FORMAT, "version": VERSION, "route": route, "command": RoadOption.LEFT, "light": light}, path)
+    assert "mjdrive.route.Route" in torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    monkeypatch.undo()
+    data = load_checkpoint(path)
+    assert type(data["route"]).__module__ == "mjdrive.rules.route" and data["command"] is RoadOption.LEFT
+    assert np.array_equal(data["route"].dense, route.dense) and data["light"] == light

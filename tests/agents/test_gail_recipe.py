@@ -15,12 +15,12 @@ from mjdrive.agents.gail import GAILConfig, critic_epochs_at
 from mjdrive.agents.learner import ExpertData, critic_batches, start_histogram
 from mjdrive.agents.networks import Discriminator, encode_target
 from mjdrive.agents.ppo import PPOConfig, ppo_loss
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 
 
 @pytest.fixture(scope="module")
 def noisy_demos(tmp_path_factory):
-    from mjdrive.dataset import record
+    from mjdrive.data.dataset import record
 
     path = tmp_path_factory.mktemp("demos") / "noisy.h5"
     record("short_route", 2, path, cameras=False, steer_noise=0.2, progress=False)
@@ -140,7 +140,7 @@ def test_training_restarts_back_off_along_the_route():
 
 
 def test_a_completed_route_is_followed_by_the_route_start():
-    from mjdrive.expert import Expert, ExpertConfig, run_expert_episode
+    from mjdrive.data.expert import Expert, ExpertConfig, run_expert_episode
 
     env = mjdrive.tasks.load("short_route", cameras=False, mode="training", restart_after_completion="start",
                              seed=0)
@@ -160,7 +160,7 @@ def test_start_histogram_bins_where_episodes_began():
 
 
 def test_the_log_target_encoding_does_not_saturate_on_the_long_route(town01):
-    from mjdrive.route import long_route
+    from mjdrive.rules.route import long_route
 
     route = long_route(town01)
     # every dense point against the sparse point after it: the targets the car sees on the route
@@ -224,6 +224,7 @@ def test_a_run_logs_what_explains_its_curve(tmp_path, noisy_demos):
         assert -2.0 <= e["w_estimate"] <= 2.0 and 0.0 <= e["critic_accuracy"] <= 1.0
         assert e["reward_raw_mean"] > 0 and e["reward_raw_std"] > 0  # -log(1 - sigmoid(D)) > 0, not constant
         assert sum(e["start_hist"]) == e["train_episodes"] and len(e["start_hist"]) == 10
+        assert (e["policy_std_steer"], e["policy_std_throttle"]) == pytest.approx((math.exp(-2.0), math.exp(-3.2)))
         assert math.isfinite(e["consistency_term"]) and e["consistency_term"] > 0
     from PIL import Image
 

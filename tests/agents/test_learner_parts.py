@@ -10,7 +10,7 @@ from mjdrive.agents.bcgail import BCGAILConfig
 from mjdrive.agents.gail import GAILConfig
 from mjdrive.agents.critic import Critic, gradient_penalty
 from mjdrive.agents.ppo import PPOConfig, ppo_loss
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 from mjdrive.agents.rollout import ReturnNormaliser, gae
 
 
@@ -116,7 +116,7 @@ def test_table_one_defaults_and_per_route_values():
 def test_critic_separates_expert_from_random_actions(tmp_path):
     """A few critic steps on real demonstrations (state only) against random actions on the same
     states: D scores the expert's actions higher."""
-    from mjdrive.dataset import DemoDataset, record
+    from mjdrive.data.dataset import DemoDataset, record
 
     record("short_route", 1, tmp_path / "d.h5", cameras=False, progress=False)
     ds = DemoDataset(tmp_path / "d.h5")
@@ -150,7 +150,7 @@ def _t(obs):
 def test_expert_samples_from_disk_equal_those_from_memory(tmp_path):
     """Datasets too large for memory are sampled from the file: the same samples for the same rng."""
     from mjdrive.agents.learner import ExpertData
-    from mjdrive.dataset import record
+    from mjdrive.data.dataset import record
 
     record("short_route", 1, tmp_path / "d.h5", camera_size=(64, 36), progress=False)
     camera = ExpertData(tmp_path / "d.h5", None).ds.camera_config
@@ -168,7 +168,7 @@ def test_expert_samples_from_disk_equal_those_from_memory(tmp_path):
 
 def test_a_run_resumes_from_another_folder_but_not_with_other_settings_or_data():
     from mjdrive.agents.learner import _check_resume, _config_dict
-    from mjdrive.errors import UsageError
+    from mjdrive.utils.errors import UsageError
 
     trained = BCGAILConfig(out="/old/runs/bcgail", dataset="/old/data/demos.h5").resolved()
     ck = {"config": _config_dict(trained), "dataset_fingerprint": "abc"}

@@ -20,7 +20,7 @@ def _log(out):
 @pytest.fixture(scope="module")
 def fast_demos(tmp_path_factory):
     """Ten expert demonstrations at the fast preset's 96x54, as `mjdrive demo` records them."""
-    from mjdrive.dataset import record
+    from mjdrive.data.dataset import record
 
     path = tmp_path_factory.mktemp("demos") / "short_fast.h5"
     record("short_route", 10, path, camera_size=(96, 54), steer_noise=0.2, progress=False)
@@ -30,7 +30,7 @@ def fast_demos(tmp_path_factory):
 @pytest.fixture(scope="module")
 def state_demos(tmp_path_factory):
     """Ten state-only demonstrations with steering noise 0.2 executed (the state rung's data)."""
-    from mjdrive.dataset import record
+    from mjdrive.data.dataset import record
 
     path = tmp_path_factory.mktemp("demos") / "short_state.h5"
     record("short_route", 10, path, cameras=False, steer_noise=0.2, progress=False)

@@ -8,7 +8,7 @@ import pytest
 
 from mjdrive.agents.bc import BCConfig, train_bc
 from mjdrive.agents.checkpoint import load_checkpoint
-from mjdrive.dataset import record
+from mjdrive.data.dataset import record
 
 FAST = (96, 54)
 QUICK = dict(hidden=32, max_samples_per_epoch=64, batch_size=32)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from mjdrive.actors import ActorFailure, Actors, ActorSpec
+from mjdrive.actors.local import ActorFailure, Actors, ActorSpec
 from mjdrive.agents.checkpoint import load_checkpoint
 
 MJDRIVE = [sys.executable, "-m", "mjdrive.cli"]
@@ -23,7 +23,7 @@ CRITIC = ["--critic-hidden", "32", "--critic-updates", "2"]
 
 @pytest.fixture(scope="module")
 def state_demos(tmp_path_factory):
-    from mjdrive.dataset import record
+    from mjdrive.data.dataset import record
 
     path = tmp_path_factory.mktemp("demos") / "short_state.h5"
     record("short_route", 2, path, cameras=False, progress=False)
@@ -60,7 +60,7 @@ def test_a_train_run_leaves_its_files_and_its_checkpoint_drives_evaluate(tmp_pat
         assert key in log[-1], key
     assert log[-1]["eval_score"] is not None and np.isfinite(log[-1]["critic_loss"])
     # the recording holds one trajectory per evaluation over the town and the planned route
-    from test_evaluate import RERUN, rrd_rows
+    from rrd_read import RERUN, rrd_rows
 
     assert subprocess.run([RERUN, "rrd", "verify", str(out / "train.rrd")], capture_output=True).returncode == 0
     rows = rrd_rows(out / "train.rrd")
@@ -214,7 +214,7 @@ def test_bad_train_inputs_are_refused_before_any_actor_starts(tmp_path, state_de
 
 def test_init_from_a_bc_checkpoint_starts_from_its_weights(tmp_path):
     from mjdrive.agents.bc import BCConfig, train_bc
-    from mjdrive.dataset import record
+    from mjdrive.data.dataset import record
 
     record("short_route", 1, tmp_path / "d.h5", camera_size=(96, 54), progress=False)
     train_bc(BCConfig(dataset=str(tmp_path / "d.h5"), out=str(tmp_path / "bc"), epochs=1), progress=False)

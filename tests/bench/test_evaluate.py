@@ -1,17 +1,14 @@
-import collections
 import json
-import re
-import shutil
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import pytest
 
-from mjdrive.evaluate import AgentError, evaluate, leaderboard, load_agent, write_results
+from mjdrive.bench.evaluate import AgentError, evaluate, load_agent, write_results
+from mjdrive.bench.leaderboard import leaderboard
+from rrd_read import RERUN, rrd_rows
 
-RERUN = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
 WALL_AGENT = textwrap.dedent('''
     class WallAgent:
         """Hard right from the start: over the curb into the buildings."""
@@ -21,15 +18,6 @@ WALL_AGENT = textwrap.dedent('''
         def reset(self): pass
         def act(self, observation): return [-1.0, 0.6]
 ''')
-
-
-def rrd_rows(path) -> dict:
-    """Rows per entity path in a recording, read back with rerun's own CLI."""
-    out = subprocess.run([RERUN, "rrd", "print", str(path)], capture_output=True, text=True, check=True).stdout
-    rows = collections.Counter()
-    for n, entity in re.findall(r"with (\d+) rows .*? - (/\S+)", out):
-        rows[entity] += int(n)
-    return rows
 
 
 def cli(*args):
@@ -105,7 +93,7 @@ def test_broken_agent_files_give_clear_errors(tmp_path):
 
 
 def test_view_replays_a_demonstration(tmp_path):
-    from mjdrive.dataset import record
+    from mjdrive.data.dataset import record
 
     ds = tmp_path / "demo.h5"
     summary = record("short_route", 1, ds, camera_size=(64, 36), progress=False)

@@ -12,8 +12,8 @@ import time
 
 import pytest
 
-from mjdrive.errors import UsageError
-from mjdrive.evaluate import AgentCallError, AgentError, evaluate, load_agent
+from mjdrive.utils.errors import UsageError
+from mjdrive.bench.evaluate import AgentCallError, AgentError, evaluate, load_agent
 
 AGENT = '''
 import os, sys, time
@@ -153,7 +153,7 @@ def test_an_incomplete_results_file_always_says_why_even_when_the_evaluator_dies
     """An agent run in the evaluator's own process (contained=False) can still end it with
     os._exit(0): the file it leaves says the run did not finish."""
     path = agent_file(tmp_path, "if self.episodes == 2: os._exit(0)\n        return [0.0, 0.0]")
-    script = (f"from mjdrive.evaluate import evaluate, load_agent\n"
+    script = (f"from mjdrive.bench.evaluate import evaluate, load_agent\n"
               f"evaluate(load_agent({str(path)!r}, contained=False), ['short_route'], episodes=3, progress=False,"
               f" out={str(tmp_path / 'o')!r})\n")
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
@@ -167,7 +167,7 @@ def test_an_incomplete_results_file_always_says_why_even_when_the_evaluator_dies
 
 def test_the_agent_process_dies_with_the_evaluator(tmp_path):
     path = agent_file(tmp_path, "time.sleep(3600)")
-    script = (f"import os\nfrom mjdrive.evaluate import load_agent\n"
+    script = (f"import os\nfrom mjdrive.bench.evaluate import load_agent\n"
               f"a = load_agent({str(path)!r})\nprint(a.pid, flush=True)\nos._exit(0)\n")
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     pid = int(res.stdout.split()[0])
@@ -182,7 +182,7 @@ def test_a_script_that_evaluates_an_agent_file_without_a_main_guard_runs_once(tm
     the caller's script again in it."""
     path = agent_file(tmp_path)
     script = tmp_path / "run.py"
-    script.write_text(f"from mjdrive.evaluate import evaluate, load_agent\nprint('started', flush=True)\n"
+    script.write_text(f"from mjdrive.bench.evaluate import evaluate, load_agent\nprint('started', flush=True)\n"
                       f"r = evaluate(load_agent({str(path)!r}), ['short_route'], episodes=1, progress=False)\n"
                       f"print(r['episodes'][0]['status'])\n")
     res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
@@ -210,7 +210,7 @@ def test_an_out_folder_that_cannot_be_created_is_refused_before_any_episode(tmp_
 
 
 def test_the_probe_leaves_no_trace(tmp_path):
-    from mjdrive.atomic import check_output_dir, check_output_file
+    from mjdrive.utils.atomic import check_output_dir, check_output_file
 
     check_output_dir(tmp_path / "a" / "b")
     check_output_file(tmp_path / "a" / "data.h5")
@@ -225,7 +225,7 @@ def test_the_probe_leaves_no_trace(tmp_path):
 def test_results_record_the_simulator_and_agent_library_versions_without_importing_torch(tmp_path):
     script = textwrap.dedent(f"""
         import json, sys
-        from mjdrive.evaluate import evaluate, load_agent
+        from mjdrive.bench.evaluate import evaluate, load_agent
         evaluate(load_agent({str(agent_file(tmp_path))!r}), ["short_route"], episodes=1, progress=False,
                  out={str(tmp_path / 'o')!r})
         print(json.dumps("torch" in sys.modules))

@@ -1,5 +1,5 @@
 """Each evaluation episode is seeded with the seed results.json records for it, and the results
-schema in mjdrive/evaluate.py names every field that is written."""
+schema in mjdrive/bench/evaluate.py names every field that is written."""
 
 import json
 import re
@@ -7,8 +7,8 @@ import re
 import numpy as np
 import pytest
 
-import mjdrive.evaluate
-from mjdrive.evaluate import ExpertAgent, evaluate
+import mjdrive.bench.evaluate
+from mjdrive.bench.evaluate import ExpertAgent, evaluate
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +37,7 @@ def test_a_stochastic_episode_is_reproduced_by_its_seed(runs, tmp_path):
 
 
 def test_the_schema_docstring_lists_every_field_written(runs):
-    doc = mjdrive.evaluate.__doc__
+    doc = mjdrive.bench.evaluate.__doc__
     words = set(re.findall(r"[A-Za-z_]+", doc))
     r = runs[True]
     missing = [k for k in r if k not in words]

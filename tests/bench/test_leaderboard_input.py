@@ -5,8 +5,8 @@ import json
 
 import pytest
 
-from mjdrive.cli import main
-from mjdrive.evaluate import ExpertAgent, evaluate, write_results
+from mjdrive.cli.main import main
+from mjdrive.bench.evaluate import ExpertAgent, evaluate, write_results
 
 
 @pytest.fixture(scope="module")

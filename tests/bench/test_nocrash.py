@@ -1,4 +1,4 @@
-"""CARLA's NoCrash protocol: `mjdrive evaluate --protocol nocrash` (mjdrive/nocrash.py)."""
+"""CARLA's NoCrash protocol: `mjdrive evaluate --protocol nocrash` (mjdrive/bench/nocrash.py)."""
 
 import json
 import re
@@ -8,12 +8,13 @@ import sys
 import numpy as np
 import pytest
 
-import mjdrive.evaluate
-import mjdrive.nocrash as nc
-from mjdrive.errors import UsageError
-from mjdrive.evaluate import ExpertAgent, evaluate, leaderboard, new_results, write_results
-from mjdrive.route import EVAL_SEEDS
-from mjdrive.scoring import infractions_per_km_of
+import mjdrive.bench.evaluate
+import mjdrive.bench.nocrash as nc
+from mjdrive.utils.errors import UsageError
+from mjdrive.bench.evaluate import ExpertAgent, evaluate, new_results, write_results
+from mjdrive.bench.leaderboard import leaderboard
+from mjdrive.rules.route import EVAL_SEEDS
+from mjdrive.rules.scoring import infractions_per_km_of
 
 
 def strict_json(path):
@@ -153,7 +154,7 @@ def test_nocrash_runs_end_to_end_with_the_expert_and_resumes(tmp_path):
     assert summary["empty"]["success_rate"] == 100.0  # no traffic, nothing to collide with
     assert (out / "error_map.png").stat().st_size > 10_000
     # every field written is documented
-    words = set(re.findall(r"[A-Za-z_]+", mjdrive.evaluate.__doc__ + nc.__doc__))
+    words = set(re.findall(r"[A-Za-z_]+", mjdrive.bench.evaluate.__doc__ + nc.__doc__))
     keys = {*data, *data["nocrash"], *(k for e in eps for k in e), *(k for g in summary.values() for k in g)}
     assert not keys - words, sorted(keys - words)
     # the merged leaderboard shows the levels

@@ -2,16 +2,16 @@
 labelled infractions, rerun recordings with per-agent camera entities the viewer accepts, and
 one plotting style."""
 
-import json
 
 import numpy as np
 import pytest
 from PIL import Image
 
-from mjdrive.route import short_route
+from mjdrive.rules.route import short_route
 from mjdrive.tasks import road_network
-from mjdrive.viz import AGENT_COLOURS, RerunLogger, agent_colour, error_map_png, styled_axes
-from test_evaluate import RERUN, rrd_rows
+from mjdrive.viz.rrd import RerunLogger, agent_colour
+from mjdrive.viz.figures import AGENT_COLOURS, error_map_png, styled_axes
+from rrd_read import RERUN, rrd_rows
 
 
 def _hex(c):

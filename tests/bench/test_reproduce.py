@@ -134,7 +134,7 @@ def test_bad_reproduce_arguments_are_refused_before_any_work(tmp_path, args, mes
 
 
 def test_report_tables_are_formatted_from_the_results(tmp_path):
-    from mjdrive.reproduce_report import generalisation_table, leaderboard_table, main_table, ms, pooled, runs_table
+    from mjdrive.bench.reproduce_report import generalisation_table, leaderboard_table, main_table, ms, pooled, runs_table
 
     def ep(score, km, n_inf, maximum=80):
         return {"paper_score": score, "paper_score_max": maximum, "route_completion": score / maximum * 100,
@@ -168,7 +168,7 @@ def test_report_tables_are_formatted_from_the_results(tmp_path):
 
 
 def test_time_spent_counts_a_learner_run_stopped_before_it_wrote_its_timing():
-    from mjdrive.reproduce_report import time_spent
+    from mjdrive.bench.reproduce_report import time_spent
 
     runs = [{"method": "bc", "seed": 0, "train_wall_time_s": 50.0},
             {"method": "gail", "seed": 0, "train_wall_time_s": 600.0},   # killed: only its log knows
@@ -181,8 +181,8 @@ def test_time_spent_counts_a_learner_run_stopped_before_it_wrote_its_timing():
 def test_a_log_cut_by_a_kill_reads_as_the_train_command_repairs_it(tmp_path):
     """A kill mid-write leaves half a last line: reproduce reads the entries before it (train rewrites
     the log from last.pt when it resumes); a damaged line before the last is named."""
-    from mjdrive.reproduce import finished_interactions
-    from mjdrive.reproduce_report import read_log
+    from mjdrive.bench.reproduce import finished_interactions
+    from mjdrive.bench.reproduce_report import read_log
 
     run = tmp_path / "gail" / "seed0"
     run.mkdir(parents=True)

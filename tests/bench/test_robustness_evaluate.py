@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from mjdrive.evaluate import AgentCallError, AgentError, evaluate, load_agent, summarize
+from mjdrive.bench.evaluate import AgentCallError, AgentError, evaluate, load_agent, summarize
 
 STILL = '''
 class Still:

@@ -6,8 +6,8 @@ import dataclasses
 import pytest
 
 import mjdrive
-from mjdrive import cli
-from mjdrive.cli import build_parser, main
+from mjdrive.cli import main as cli
+from mjdrive.cli.main import build_parser, main
 
 
 def _subparser(parser, *path):
@@ -22,7 +22,7 @@ def _subparser(parser, *path):
     (("train", "ppo"), "mjdrive.agents.ppo:PPOConfig"),
     (("train", "gail"), "mjdrive.agents.gail:GAILConfig"),
     (("train", "bcgail"), "mjdrive.agents.bcgail:BCGAILConfig"),
-    (("reproduce",), "mjdrive.reproduce:ReproduceConfig"),
+    (("reproduce",), "mjdrive.bench.reproduce_plan:ReproduceConfig"),
 ])
 def test_every_config_field_is_an_option_with_its_help_and_default(path, config):
     import importlib
@@ -64,10 +64,10 @@ def test_our_errors_are_one_line_and_bugs_keep_their_traceback(capsys, tmp_path,
 
 
 def test_project_errors_derive_from_the_builtin_a_caller_expects():
-    from mjdrive.actors import ActorFailure
-    from mjdrive.dataset import DatasetError
-    from mjdrive.errors import MjdriveError, UnknownNameError, UsageError
-    from mjdrive.evaluate import AgentError
+    from mjdrive.actors.local import ActorFailure
+    from mjdrive.data.dataset import DatasetError
+    from mjdrive.utils.errors import MjdriveError, UnknownNameError, UsageError
+    from mjdrive.bench.evaluate import AgentError
 
     assert issubclass(DatasetError, ValueError) and issubclass(DatasetError, MjdriveError)
     assert issubclass(AgentError, UsageError) and issubclass(ActorFailure, RuntimeError)

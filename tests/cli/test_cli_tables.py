@@ -12,10 +12,10 @@ import time
 import pytest
 
 import mjdrive.tasks
-from mjdrive.actors import Actors, ActorSpec, actor_limit
-from mjdrive.cli import build_parser, main
-from mjdrive.cli_config import add_config_arguments, check_actors, show_default
-from mjdrive.errors import UsageError
+from mjdrive.actors.local import Actors, ActorSpec, actor_limit
+from mjdrive.cli.main import build_parser, main
+from mjdrive.cli.config import add_config_arguments, check_actors, show_default
+from mjdrive.utils.errors import UsageError
 
 MJDRIVE = [sys.executable, "-m", "mjdrive.cli"]
 
@@ -139,7 +139,7 @@ def test_the_backends_refuse_too_many_actors_before_starting_one(monkeypatch):
     if ray.is_initialized():
         pytest.skip("a Ray is running in this process")
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
-    from mjdrive.ray_actors import RayActors
+    from mjdrive.actors.ray import RayActors
 
     with pytest.raises(UsageError, match="at most 3"):
         RayActors([spec] * 4)
@@ -150,13 +150,13 @@ def test_the_backends_refuse_too_many_actors_before_starting_one(monkeypatch):
 @pytest.fixture(scope="module")
 def expert_results(tmp_path_factory):
     """A real run's results (the expert, one episode)."""
-    from mjdrive.evaluate import ExpertAgent, evaluate
+    from mjdrive.bench.evaluate import ExpertAgent, evaluate
 
     return evaluate(ExpertAgent(), ["short_route"], episodes=1, progress=False)
 
 
 def test_leaderboard_rows_name_the_results_they_came_from(expert_results, tmp_path, capsys):
-    from mjdrive.evaluate import write_results
+    from mjdrive.bench.evaluate import write_results
 
     a, b = tmp_path / "run_a", tmp_path / "run_b"
     write_results(expert_results, a)
@@ -171,7 +171,7 @@ def test_leaderboard_rows_name_the_results_they_came_from(expert_results, tmp_pa
 
 
 def test_nocrash_rows_name_the_results_they_came_from(tmp_path, capsys):
-    # hand-made (a real NoCrash run takes minutes: tests/test_nocrash.py); only the fields the table reads
+    # hand-made (a real NoCrash run takes minutes: tests/bench/test_nocrash.py); only the fields the table reads
     level = {"n_episodes": 1, "vehicles": 70, "success_rate": 100.0, "infractions_per_km": 0.0, "infractions": {},
              "driving_score": {"mean": 90.0, "std": 0.0}, "route_completion": {"mean": 100.0, "std": 0.0}}
     run = {"schema": "mjdrive-results/1", "agent": "expert", "protocol": "nocrash",

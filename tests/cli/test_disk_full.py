@@ -9,8 +9,8 @@ import uuid
 
 import pytest
 
-from mjdrive.atomic import write_json
-from mjdrive.errors import DiskFullError
+from mjdrive.utils.atomic import write_json
+from mjdrive.utils.errors import DiskFullError
 
 
 @pytest.fixture

@@ -8,12 +8,12 @@ import sys
 
 import pytest
 
-from mjdrive import atomic
+from mjdrive.utils import atomic
 from mjdrive.agents.bc_config import BCConfig
 from mjdrive.agents.ppo import PPOConfig
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 
-HOLD = "import sys, time; from mjdrive import atomic\nwith atomic.exclusive(sys.argv[1]):\n    print('held', flush=True); time.sleep(120)"
+HOLD = "import sys, time; from mjdrive.utils import atomic\nwith atomic.exclusive(sys.argv[1]):\n    print('held', flush=True); time.sleep(120)"
 
 
 @pytest.fixture
@@ -30,7 +30,8 @@ def held(tmp_path):
 def test_a_second_training_into_a_held_folder_is_refused_with_the_holders_pid(held, tmp_path):
     from mjdrive.agents.bc import train_bc
     from mjdrive.agents.learner import train
-    from mjdrive.reproduce import ReproduceConfig, reproduce
+    from mjdrive.bench.reproduce import reproduce
+    from mjdrive.bench.reproduce_plan import ReproduceConfig
 
     folder, proc = held
     before = sorted(p.name for p in folder.iterdir())
@@ -38,7 +39,7 @@ def test_a_second_training_into_a_held_folder_is_refused_with_the_holders_pid(he
         train(PPOConfig(out=str(folder), preset="state", actors=1, interactions=10, timesteps_per_update=10),
               progress=False)
     dataset = tmp_path / "demos.h5"
-    from mjdrive.dataset import record
+    from mjdrive.data.dataset import record
 
     record("short_route", 1, dataset, camera_size=(96, 54), progress=False)
     with pytest.raises(UsageError, match=f"pid {proc.pid}"):

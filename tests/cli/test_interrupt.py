@@ -8,8 +8,8 @@ import weakref
 
 import pytest
 
-from mjdrive.errors import Terminated
-from mjdrive.interrupt import raise_if_stopping, sigterm_raises, stop_signal
+from mjdrive.utils.errors import Terminated
+from mjdrive.utils.interrupt import raise_if_stopping, sigterm_raises, stop_signal
 
 
 def _sigterm_self():

@@ -6,7 +6,7 @@ import sys
 import pytest
 import torch
 
-from mjdrive.cli import main
+from mjdrive.cli.main import main
 
 
 def refused(capsys, *argv):

@@ -5,7 +5,7 @@ import h5py
 import numpy as np
 import pytest
 
-from mjdrive.dataset import DatasetError, DemoDataset, decode_chunk, encode_chunk, record
+from mjdrive.data.dataset import DatasetError, DemoDataset, decode_chunk, encode_chunk, record
 
 SIZE = (40, 27)  # neither side a multiple of 16: the padding path
 
@@ -91,7 +91,7 @@ def test_newer_formats_and_codecs_are_refused_with_the_fix(recorded, tmp_path):
 
 
 def test_the_default_codec_follows_the_frame_size():
-    from mjdrive.dataset import default_codec
+    from mjdrive.data.dataset import default_codec
 
     assert default_codec(256, 144) == default_codec(320, 180) == "jpeg"
     assert default_codec(96, 54) == "zstd"
@@ -106,7 +106,7 @@ def test_bad_codec_arguments_are_refused_before_recording(tmp_path):
 
 
 def test_an_old_gzip_file_recodes_to_a_new_one(recorded, tmp_path):
-    from mjdrive.dataset import recode
+    from mjdrive.data.dataset import recode
 
     out = recode(recorded["gzip"], tmp_path / "new.h5", codec="zstd")
     old, new = DemoDataset(recorded["gzip"]), DemoDataset(out["path"])

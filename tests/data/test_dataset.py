@@ -4,8 +4,8 @@ import h5py
 import numpy as np
 import pytest
 
-from mjdrive.dataset import DatasetError, DemoDataset, record
-from mjdrive.sensors import CameraConfig
+from mjdrive.data.dataset import DatasetError, DemoDataset, record
+from mjdrive.sim.sensors import CameraConfig
 
 SIZE = (64, 36)
 
@@ -61,7 +61,7 @@ def test_truncated_file_is_refused(short_dataset, tmp_path):
 
 
 def test_interrupted_recording_leaves_no_file(tmp_path, monkeypatch):
-    import mjdrive.dataset as dsmod
+    import mjdrive.data.dataset as dsmod
 
     out = tmp_path / "interrupted.h5"
 

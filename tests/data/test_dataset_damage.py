@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from mjdrive.dataset import DatasetError, DemoDataset, record
+from mjdrive.data.dataset import DatasetError, DemoDataset, record
 
 SIZE = (48, 46)  # the smallest the policy network takes, for the resume test
 SAMPLES = r"samples \d+\.\.\d+ of /observations/cameras"

@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from mjdrive.dataset import DatasetError, DemoDataset, record
+from mjdrive.data.dataset import DatasetError, DemoDataset, record
 
 SIZE = (32, 18)
 
@@ -29,7 +29,7 @@ def recorded(tmp_path_factory):
 
 
 def camera_config(**change) -> str:
-    from mjdrive.sensors import CameraConfig
+    from mjdrive.sim.sensors import CameraConfig
 
     return json.dumps({**CameraConfig(width=SIZE[0], height=SIZE[1]).to_dict(), **change})
 
@@ -107,7 +107,7 @@ def test_absurd_metadata_is_refused_on_open_naming_the_field(recorded, tmp_path,
 
 def test_view_refuses_an_absurd_episode_length_without_allocating(recorded, tmp_path, capsys):
     """`mjdrive view` once ate 22 GB on this file."""
-    from mjdrive.cli import main
+    from mjdrive.cli.main import main
 
     bad = tmp_path / "long.h5"
     shutil.copy(recorded["zstd", True], bad)

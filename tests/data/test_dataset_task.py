@@ -3,8 +3,8 @@ unless --allow-other-task says it is meant."""
 
 import pytest
 
-from mjdrive.cli import main
-from mjdrive.dataset import DatasetError, DemoDataset, check_task, record
+from mjdrive.cli.main import main
+from mjdrive.data.dataset import DatasetError, DemoDataset, check_task, record
 
 
 @pytest.fixture(scope="module")

@@ -1,9 +1,9 @@
 import pytest
 
 import mjdrive.tasks
-from mjdrive.expert import Expert, ExpertConfig, run_expert_episode
-from mjdrive.route import EVAL_SEEDS
-from mjdrive.scoring import score_episode
+from mjdrive.data.expert import Expert, ExpertConfig, run_expert_episode
+from mjdrive.rules.route import EVAL_SEEDS
+from mjdrive.rules.scoring import score_episode
 
 NOISY = ExpertConfig(steer_noise=0.01)  # the authors' noise: seeds then vary the drive
 
@@ -36,7 +36,7 @@ def test_expert_completes_held_out_random_routes():
 def test_the_expert_stops_at_red_lights_in_a_town_given_traffic_without_naming_the_brake():
     """traffic=20 alone used to keep brake=False: the expert, unable to stop in time by coasting,
     ran a red light on 2 of these 3 seeds. Traffic (or lights) now brings the brake action."""
-    from mjdrive.infractions import RED_LIGHT
+    from mjdrive.rules.infractions import RED_LIGHT
 
     for seed in range(3):
         env = mjdrive.tasks.load("short_route", seed=seed, cameras=False, traffic=20)

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from mjdrive.dataset import DemoDataset, record
+from mjdrive.data.dataset import DemoDataset, record
 
 minari = pytest.importorskip("minari")
 

@@ -3,8 +3,8 @@ parse time, before any episode is driven."""
 
 import pytest
 
-from mjdrive.cli import main
-from mjdrive.dataset import DemoDataset
+from mjdrive.cli.main import main
+from mjdrive.data.dataset import DemoDataset
 
 
 def test_codec_and_quality_options_reach_the_file(tmp_path, capsys):

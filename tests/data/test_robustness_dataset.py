@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 import pytest
 
-from mjdrive.dataset import DatasetError, DemoDataset, record
+from mjdrive.data.dataset import DatasetError, DemoDataset, record
 
 SIZE = (32, 18)
 

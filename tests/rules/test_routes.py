@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from mjdrive.route import (EVAL_SEEDS, ProgressTracker, RoadOption, build_route, lanes_through, long_route,
+from mjdrive.rules.route import (EVAL_SEEDS, ProgressTracker, RoadOption, build_route, lanes_through, long_route,
                            random_route, short_route)
 
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from mjdrive.infractions import Infraction
-from mjdrive.route import short_route
-from mjdrive.scoring import (EpisodeRecord, infraction_penalty, infractions_per_km, paper_score,
+from mjdrive.rules.infractions import Infraction
+from mjdrive.rules.route import short_route
+from mjdrive.rules.scoring import (EpisodeRecord, infraction_penalty, infractions_per_km, paper_score,
                              route_completion, score_episode)
 
 

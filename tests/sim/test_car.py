@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from mjdrive.car import MAX_STEER, WHEELBASE, Controls, ackermann_angles
-from mjdrive.world import World
+from mjdrive.sim.car import MAX_STEER, WHEELBASE, Controls, ackermann_angles
+from mjdrive.sim.world import World
 
 START = (600.0, -200.0, 0.0)  # open ground south of the town, heading east
 

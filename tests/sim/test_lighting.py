@@ -8,11 +8,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjdrive.errors import UnknownNameError, UsageError
-from mjdrive.lighting import FOG_PROBABILITY, LIGHTINGS, RANDOM_RANGES, Lighting, lighting
-from mjdrive.route import short_route
-from mjdrive.sensors import CameraConfig, RenderQuality, make_renderer
-from mjdrive.world import World, compiled_model, world_xml
+from mjdrive.utils.errors import UnknownNameError, UsageError
+from mjdrive.sim.lighting import FOG_PROBABILITY, LIGHTINGS, RANDOM_RANGES, Lighting, lighting
+from mjdrive.rules.route import short_route
+from mjdrive.sim.sensors import CameraConfig, RenderQuality, make_renderer
+from mjdrive.sim.world import World, compiled_model, world_xml
 
 W, H = 96, 54
 

@@ -8,8 +8,8 @@ from dm_control.mujoco import Physics
 from dm_control.mujoco.wrapper import MjvOption
 
 import mjdrive.tasks
-from mjdrive.physics import DrivingPhysics
-from mjdrive.sensors import CAMERA_NAMES
+from mjdrive.sim.physics import DrivingPhysics
+from mjdrive.sim.sensors import CAMERA_NAMES
 
 
 @pytest.fixture(scope="module")

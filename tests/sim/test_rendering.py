@@ -5,9 +5,9 @@ import sys
 import numpy as np
 import pytest
 
-from mjdrive.route import short_route
-from mjdrive.sensors import CameraConfig, CameraRig
-from mjdrive.world import World
+from mjdrive.rules.route import short_route
+from mjdrive.sim.sensors import CameraConfig, CameraRig
+from mjdrive.sim.world import World
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +44,7 @@ def test_sky_and_buildings_above_the_horizon(images):
 
 def test_missing_backend_gives_one_clear_error():
     code = ("import mjdrive, mujoco\n"
-            "from mjdrive.sensors import CameraRig, CameraConfig\n"
+            "from mjdrive.sim.sensors import CameraRig, CameraConfig\n"
             "m = mujoco.MjModel.from_xml_string('<mujoco><worldbody/></mujoco>')\n"
             "CameraRig(m, CameraConfig())\n")
     env = {**os.environ, "MUJOCO_GL": "osmesa", "PYOPENGL_PLATFORM": "osmesa"}

@@ -52,8 +52,8 @@ def test_async_vector_env_fork_fails_clearly_and_spawn_works(tmp_path):
 
 
 def test_fork_rule_helpers_in_this_process():
-    from mjdrive import glcheck
-    from mjdrive.sensors import render_view
+    from mjdrive.sim import glcheck
+    from mjdrive.sim.sensors import render_view
     import mujoco
 
     model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")

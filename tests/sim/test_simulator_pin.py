@@ -1,8 +1,8 @@
 """A physics change must not pass unnoticed: the expert's drive of the short route, pose by pose,
-against the one recorded on the pinned simulator (tests/data/expert_short_route.json). Every
+against the one recorded on the pinned simulator (tests/sim/expert_short_route.json). Every
 score in the docs assumes that drive; a new MuJoCo or dm_control that moves it fails here, naming
 the versions, before it moves a figure. Regenerate (after re-measuring the figures) with
-`python tests/test_simulator_pin.py --write`."""
+`python tests/sim/test_simulator_pin.py --write`."""
 
 import json
 import sys
@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 
 import mjdrive.tasks
-from mjdrive.expert import Expert, ExpertConfig
-from mjdrive.versions import package_versions
+from mjdrive.data.expert import Expert, ExpertConfig
+from mjdrive.utils.versions import package_versions
 
-REFERENCE = Path(__file__).parent / "data" / "expert_short_route.json"
+REFERENCE = Path(__file__).parent / "expert_short_route.json"
 EVERY = 10  # poses kept: one in EVERY steps, and the last
 
 
@@ -47,7 +47,7 @@ def test_checkpoints_and_datasets_record_the_simulator_they_were_made_on(tmp_pat
     from importlib.metadata import version
 
     from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint
-    from mjdrive.dataset import DemoDataset, record
+    from mjdrive.data.dataset import DemoDataset, record
 
     save_checkpoint(tmp_path / "a.pt", {"kind": "bc"})
     ck = load_checkpoint(tmp_path / "a.pt")

@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from mjdrive.town import RoadNetwork, TownSpec, get_town
-from mjdrive.town.mjcf import generate_buildings
-from mjdrive.world import World, build_world_xml
+from mjdrive.sim.town import RoadNetwork, TownSpec, get_town
+from mjdrive.sim.town.mjcf import generate_buildings
+from mjdrive.sim.world import World, build_world_xml
 
 
 def test_same_spec_same_mjcf_and_seed_changes_it():
@@ -73,8 +73,8 @@ def test_buildings_stay_off_the_roads(town01):
 def test_static_geometry_is_merged_and_culled():
     import mujoco
 
-    from mjdrive.route import short_route
-    from mjdrive.sensors import CameraConfig, CameraRig
+    from mjdrive.rules.route import short_route
+    from mjdrive.sim.sensors import CameraConfig, CameraRig
 
     world = World.from_spec("town01")
     m = world.model
@@ -95,7 +95,7 @@ def test_static_geometry_is_merged_and_culled():
 
 
 def test_town02_is_a_smaller_other_town_that_holds_every_held_out_route(town01):
-    from mjdrive.route import EVAL_SEEDS, RANDOM_ROUTE_LENGTH, random_route
+    from mjdrive.rules.route import EVAL_SEEDS, RANDOM_ROUTE_LENGTH, random_route
 
     spec = get_town("town02")
     assert spec.grid != town01.spec.grid and spec.seed != town01.spec.seed
@@ -112,8 +112,8 @@ def test_town02_is_a_smaller_other_town_that_holds_every_held_out_route(town01):
 
 def test_the_expert_drives_town02_held_out_routes_without_infraction():
     import mjdrive.tasks
-    from mjdrive.evaluate import ExpertAgent, run_episode
-    from mjdrive.scoring import score_episode
+    from mjdrive.bench.evaluate import ExpertAgent, run_episode
+    from mjdrive.rules.scoring import score_episode
 
     env = mjdrive.tasks.load("town02", "random_route", seed=0, split="eval", cameras=False, protocol="leaderboard")
     agent = ExpertAgent()

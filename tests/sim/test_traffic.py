@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import mjdrive.tasks
-from mjdrive.car import LENGTH as EGO_LENGTH
-from mjdrive.expert import Expert, run_expert_episode
-from mjdrive.infractions import COLLISION_VEHICLE, RED_LIGHT
-from mjdrive.traffic import (AMBER, GREEN, RED, VEHICLE_LENGTH, IDMConfig, SignalTiming, Traffic, TrafficConfig,
+from mjdrive.sim.car import LENGTH as EGO_LENGTH
+from mjdrive.data.expert import Expert, run_expert_episode
+from mjdrive.rules.infractions import COLLISION_VEHICLE, RED_LIGHT
+from mjdrive.sim.traffic import (AMBER, GREEN, RED, VEHICLE_LENGTH, IDMConfig, SignalTiming, Traffic, TrafficConfig,
                              TrafficLights, Vehicle, idm_acceleration, idm_equilibrium_gap)
 
 
@@ -248,7 +248,7 @@ def test_the_recording_holds_the_vehicles_and_the_lights_on_the_step_timeline(tm
     import subprocess
     import sys
 
-    from tests.test_evaluate import RERUN, rrd_rows
+    from rrd_read import RERUN, rrd_rows
 
     res = subprocess.run([sys.executable, "-m", "mjdrive.cli", "evaluate", "--agent", "expert", "--task",
                           "short_route_traffic", "--episodes", "1", "--out", str(tmp_path), "--rrd",

@@ -28,7 +28,7 @@ def test_dict_observations_and_render():
 
 
 def test_route_timeout_is_truncated_not_terminated():
-    from mjdrive.infractions import InfractionConfig
+    from mjdrive.rules.infractions import InfractionConfig
 
     env = gymnasium.make("mjdrive/ShortRoute-v0", cameras=False,
                          infraction_config=InfractionConfig(timeout_per_metre=0.0, timeout_offset=1.0))

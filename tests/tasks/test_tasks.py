@@ -92,7 +92,7 @@ def test_reward_is_the_paper_score_increment():
         ts = env.step(np.array([0.0, 0.6]))
         total += ts.reward
     assert ts.discount == 0.0 and env.task.infractions
-    from mjdrive.scoring import paper_score
+    from mjdrive.rules.scoring import paper_score
 
     assert total == paper_score(env.task.record) > 0
 
@@ -227,7 +227,7 @@ def test_a_snapshot_from_before_vehicles_and_red_lights_still_resumes_on_a_route
 
 
 def test_timeout_and_blocked_are_truncations_collisions_and_invasions_terminations():
-    from mjdrive.infractions import InfractionConfig
+    from mjdrive.rules.infractions import InfractionConfig
 
     quick = InfractionConfig(timeout_per_metre=0.0, timeout_offset=1.0)  # 1 s to drive the route
     env = mjdrive.tasks.load("short_route", cameras=False, infraction_config=quick)
@@ -251,7 +251,7 @@ def test_timeout_and_blocked_are_truncations_collisions_and_invasions_terminatio
 
 def test_a_snapshot_of_another_task_or_town_is_refused_naming_both():
     """A short-route snapshot used to turn a town02 environment into a car outside the town."""
-    from mjdrive.errors import StateError
+    from mjdrive.utils.errors import StateError
 
     short = mjdrive.tasks.load("short_route", seed=0, cameras=False)
     short.reset()
@@ -284,7 +284,7 @@ def _snapshot(name):
 
 @pytest.mark.parametrize("seed", ["abc", 1.5, True, -1, 2**32])
 def test_a_bad_seed_is_refused_with_one_clear_message(seed):
-    from mjdrive.errors import UsageError
+    from mjdrive.utils.errors import UsageError
 
     with pytest.raises(UsageError, match=r"seed must be a whole number from 0 to 2\*\*32 - 1, or None.*got"):
         mjdrive.tasks.load("short_route", seed=seed, cameras=False)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from mjdrive.errors import UsageError
+from mjdrive.utils.errors import UsageError
 
 
 def wrap_angle(a):

@@ -11,8 +11,8 @@ import dataclasses
 
 import numpy as np
 
-from mjdrive.town.meshes import MeshBuilder
-from mjdrive.town.network import RoadNetwork
+from mjdrive.sim.town.meshes import MeshBuilder
+from mjdrive.sim.town.network import RoadNetwork
 
 ROAD_Z = 0.002
 MARKING_Z = 0.004

@@ -13,9 +13,9 @@ import itertools
 
 import numpy as np
 
-from mjdrive.town.geometry import Polyline, bezier, wrap_angle
-from mjdrive.town.spec import TownSpec
-from mjdrive.errors import UsageError
+from mjdrive.sim.town.geometry import Polyline, bezier, wrap_angle
+from mjdrive.sim.town.spec import TownSpec
+from mjdrive.utils.errors import UsageError
 
 Node = tuple[int, int]
 OUTER_BLOCK_DEPTH = 45.0  # depth of the built-up ring outside the boundary roads, metres

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from mjdrive.errors import UnknownNameError, UsageError
+from mjdrive.utils.errors import UnknownNameError, UsageError
 
 
 @dataclasses.dataclass(frozen=True)
