@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import signal
 import sys
 from pathlib import Path
 
@@ -159,7 +161,26 @@ def main(argv=None) -> int:
                     "elsewhere, then run the same command again")
                 print(f"mjdrive {args.command}: error: {message}", file=sys.stderr)
                 return 2
+            if isinstance(exc, BrokenPipeError) and _stdout_closed():  # `mjdrive tasks | head -1`
+                return 128 + signal.SIGPIPE  # what a command stopped by the closed pipe exits with
             raise  # anything else is a bug and shows its traceback
+
+
+def _stdout_closed() -> bool:
+    """Whether the reader of stdout has gone (poll reports an error on a pipe with no reader); if so, stdout
+    goes to /dev/null so that the flush at exit does not fail again (Python's signal documentation)."""
+    import select
+
+    try:
+        fd = sys.stdout.fileno()
+        poll = select.poll()
+        poll.register(fd, select.POLLOUT)
+        gone = any(events & select.POLLERR for _, events in poll.poll(0))
+    except (AttributeError, OSError, ValueError):  # no poll here, or stdout is not a file
+        return False
+    if gone:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), fd)
+    return gone
 
 
 if __name__ == "__main__":

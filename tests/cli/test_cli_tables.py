@@ -184,3 +184,15 @@ def test_nocrash_rows_name_the_results_they_came_from(tmp_path, capsys):
     assert lines[0].startswith("| agent | traffic |") and lines[0].endswith("| results |")
     rows = [line for line in lines if line.startswith("| expert | dense | 70 | 1 |")]
     assert [r.rsplit("|", 2)[1].strip() for r in rows] == [str(tmp_path / "x"), str(tmp_path / "y")]
+
+
+def test_a_reader_that_stops_early_ends_the_command_quietly():
+    """`mjdrive tasks | head -1`: the closed pipe ends the command as SIGPIPE would, without a traceback."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "mjdrive.cli", "tasks"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()  # before the command has imported enough to print anything
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141 and "Traceback" not in err, err
