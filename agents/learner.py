@@ -20,7 +20,8 @@ log.jsonl, one JSON object per update:
     this rollout, or null), train_episodes, eval_score / eval_route_completion /
     eval_driving_score / eval_status (deterministic evaluation from the route start, when run,
     else null), eval_stochastic_score (one episode of the stochastic policy from the route start,
-    with eval_stochastic), policy_loss, value_loss, bc_loss, alpha (BC-GAIL), critic_loss, wasserstein,
+    with eval_stochastic), policy_loss, value_loss, bc_loss, alpha (BC-GAIL), policy_std_steer /
+    policy_std_throttle (the policy's std after this update: fixed, or learned), critic_loss, wasserstein,
     gradient_penalty, consistency_term, d_expert / d_policy (mean critic output on expert and policy
     samples, over the critic's steps), critic_steps (critic minibatch steps this update),
     w_estimate and critic_accuracy (the critic before this update's steps, on this rollout, which it

@@ -1,6 +1,11 @@
 """The package's layers (docs/architecture.md): every import, lazy ones included, runs downwards
-from the command line to the helpers, modules of one layer never import each other's rooms, and
-no two modules import each other, however indirectly."""
+from the command line to the helpers, modules of one layer never import each other's rooms, no two
+modules of the rooms import each other, however indirectly, and torch stays in agents/.
+
+The package's own `__init__` is the one exception, and not a room: Python runs it before any
+submodule, and it chooses the GL backend, then registers the gymnasium ids (reading the task
+registry). An `import mjdrive` inside a room asks for that side effect or for `__version__`, so
+the graph leaves it out."""
 
 import ast
 from pathlib import Path
@@ -42,7 +47,7 @@ def _imports(name: str, path: Path) -> set[str]:
             if node.level:
                 base = ".".join(package.split(".")[:len(package.split(".")) - node.level + 1] + ([base] if base else []))
             out |= {f"{base}.{a.name}" if f"{base}.{a.name}" in MODULES else base for a in node.names}
-    return {m for m in out if m in MODULES and m not in (name, "mjdrive")}  # the package itself: the GL backend
+    return {m for m in out if m in MODULES and m not in (name, "mjdrive")}
 
 
 GRAPH = {name: _imports(name, path) for name, path in MODULES.items()}
@@ -76,4 +81,18 @@ def test_no_two_modules_import_each_other():
 def test_every_room_is_a_layer_and_the_simulator_imports_only_helpers():
     assert {room(n) for n in MODULES if room(n)} == set(RANK)
     sim = {m for n in MODULES if room(n) == "sim" for m in GRAPH[n]}
-    assert {room(m) for m in sim} <= {"sim", "utils", None}
+    assert {room(m) for m in sim} <= {"sim", "utils"}
+
+
+def test_only_the_learners_import_torch():
+    """`import mjdrive` and everything below the learners run without torch; the benchmark and the
+    command line reach it only through mjdrive.agents."""
+    def imports_torch(path):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else []
+            if any(n == "torch" or n.startswith("torch.") for n in names):
+                return True
+        return False
+
+    assert [n for n, p in MODULES.items() if room(n) != "agents" and imports_torch(p)] == []

@@ -94,17 +94,21 @@ def test_a_checkpoint_written_before_the_subpackages_still_loads(town01, tmp_pat
     from mjdrive.rules.route import RoadOption, short_route
     from mjdrive.sim.lighting import lighting
 
+    from mjdrive.sim.traffic import Vehicle
+
     route, light = short_route(town01), lighting("dusk")
     old = {"mjdrive.route": (type(route), RoadOption), "mjdrive.town.geometry": (type(route.path),),
-           "mjdrive.lighting": (type(light),)}
+           "mjdrive.lighting": (type(light),), "mjdrive.traffic": (Vehicle,)}
     for module, classes in old.items():
         monkeypatch.setitem(sys.modules, module, types.SimpleNamespace(**{c.__qualname__: c for c in classes}))
         for c in classes:
             monkeypatch.setattr(c, "__module__", module)
     path = tmp_path / "old.pt"
-    torch.save({"format": FORMAT, "version": VERSION, "route": route, "command": RoadOption.LEFT, "light": light}, path)
+    vehicle = Vehicle(lane="r0", s=12.5, speed=3.0, plan=["r1"])
+    torch.save({"format": FORMAT, "version": VERSION, "route": route, "command": RoadOption.LEFT, "light": light,
+                "vehicle": vehicle}, path)
     assert "mjdrive.route.Route" in torch.serialization.get_unsafe_globals_in_checkpoint(path)
     monkeypatch.undo()
     data = load_checkpoint(path)
     assert type(data["route"]).__module__ == "mjdrive.rules.route" and data["command"] is RoadOption.LEFT
-    assert np.array_equal(data["route"].dense, route.dense) and data["light"] == light
+    assert np.array_equal(data["route"].dense, route.dense) and data["light"] == light and data["vehicle"] == vehicle
