@@ -228,18 +228,11 @@ def test_bad_traffic_options_are_refused():
 
 
 @pytest.mark.slow
-def test_the_expert_drives_the_short_route_in_traffic_without_infraction():
-    for seed in range(10):
-        env = mjdrive.tasks.load("short_route_traffic", seed=seed, cameras=False)
-        run_expert_episode(env, Expert(env, seed=seed))
-        assert env.task.status == "completed" and not env.task.infractions, (seed, env.task.infractions)
-
-
-@pytest.mark.slow
-def test_the_expert_drives_the_long_route_in_traffic_without_infraction():
-    """One seed here (~40 s); docs/traffic.md has all ten."""
-    for seed in range(1):
-        env = mjdrive.tasks.load("long_route_traffic", seed=seed, cameras=False)
+@pytest.mark.parametrize("task, seeds", [("short_route_traffic", 10), ("long_route_traffic", 1)])
+def test_the_expert_drives_its_route_in_traffic_without_infraction(task, seeds):
+    """Ten seeds of the short route; one of the long (~40 s; docs/traffic.md has all ten)."""
+    for seed in range(seeds):
+        env = mjdrive.tasks.load(task, seed=seed, cameras=False)
         run_expert_episode(env, Expert(env, seed=seed))
         assert env.task.status == "completed" and not env.task.infractions, (seed, env.task.infractions)
 
