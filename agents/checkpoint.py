@@ -39,12 +39,12 @@ def _safe_globals() -> list:
     from mjdrive.sim.town.geometry import Polyline
     from mjdrive.sim.traffic import Vehicle
 
-    records = [Route, RoadOption, Polyline, Lighting, Vehicle]
     # checkpoints written before the subpackages (mjdrive/sim, mjdrive/rules) name these by their old module
-    before_layout = [(c, f"mjdrive.{c.__module__.rsplit('.', 1)[-1]}.{c.__qualname__}") for c in records]
-    before_layout[2] = (Polyline, "mjdrive.town.geometry.Polyline")
-    return [multiarray._reconstruct, multiarray.scalar, np.ndarray, np.dtype, *_numpy_dtype_classes(), *records,
-            *before_layout]
+    before_layout = {Route: "mjdrive.route.Route", RoadOption: "mjdrive.route.RoadOption",
+                     Polyline: "mjdrive.town.geometry.Polyline", Lighting: "mjdrive.lighting.Lighting",
+                     Vehicle: "mjdrive.traffic.Vehicle"}
+    return [multiarray._reconstruct, multiarray.scalar, np.ndarray, np.dtype, *_numpy_dtype_classes(),
+            *before_layout, *before_layout.items()]
 
 
 def _numpy_dtype_classes() -> list:

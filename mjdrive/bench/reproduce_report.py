@@ -72,7 +72,6 @@ def first_full_route(log: list[dict], maximum: int) -> dict | None:
 def time_spent(timings: dict, runs: list[dict]) -> float:
     """Seconds over all sittings. A learner run's log counts its training as it goes, so a sitting
     stopped mid-run (whose timing was never written) still counts; the larger of the two is taken."""
-
     logged = {stage_key(r["method"], r["seed"]): r["train_wall_time_s"] or 0.0 for r in runs if r["method"] != "bc"}
     return sum(max(seconds, logged.pop(key, 0.0)) for key, seconds in timings.items()) + sum(logged.values())
 
