@@ -82,7 +82,7 @@ class Critic:
 
     def __init__(self, height, width, hidden: int, lr: float, betas, gp_weight: float, reward: str,
                  device="cpu", eps: float = 1e-8, bound: str = "tanh", dropout: float = 0.0, ct_weight: float = 0.0,
-                 max_grad_norm: float = 0.0, target_encoding: str = "linear"):
+                 max_grad_norm: float = 0.0, target_encoding: str = "linear", privileged: bool = False):
         if reward not in REWARDS:
             raise UsageError(f"critic reward must be one of {', '.join(REWARDS)}, got {reward!r}")
         if bound not in BOUNDS:
@@ -90,13 +90,22 @@ class Critic:
         if ct_weight and not dropout:
             raise UsageError("the consistency term compares two dropout passes: give the critic dropout > 0 "
                              "or set its weight to 0")
-        self.net = Discriminator(height, width, hidden, target_encoding, dropout).to(device)
+        self.net = Discriminator(height, width, hidden, target_encoding, dropout, privileged).to(device)
+        self.keys = self.net.encoder.keys  # what it reads of an observation (a state critic: no cameras)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=lr, betas=tuple(betas), eps=eps)
         self.gp_weight, self.reward_kind, self.device = gp_weight, reward, device
         self.bound, self.ct_weight, self.max_grad_norm = BOUNDS[bound], ct_weight, max_grad_norm
 
+    def _read(self, obs: dict) -> dict:
+        missing = [k for k in self.keys if k not in obs]
+        if missing:
+            raise UsageError(f"the critic reads {', '.join(missing)}, which these observations lack: a privileged "
+                             "critic needs the tasks' privileged state (TaskConfig.privileged) and a dataset "
+                             "recorded with it")
+        return {k: obs[k] for k in self.keys}
+
     def _inputs(self, obs: dict, actions) -> tuple:
-        o = to_tensors(obs, self.device)
+        o = to_tensors(self._read(obs), self.device)
         images, meas = self.net.encoder.normalise(o)
         return images, meas, torch.as_tensor(np.asarray(actions), dtype=torch.float32, device=self.device)
 
@@ -122,6 +131,7 @@ class Critic:
     def scores(self, obs: dict, actions, batch_size: int = 512) -> np.ndarray:
         """Raw D for each (s, a), in batches, without dropout."""
         self.net.eval()
+        obs = self._read(obs)
         n = len(actions)
         out = np.empty(n, dtype=np.float32)
         for i in range(0, n, batch_size):

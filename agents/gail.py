@@ -16,6 +16,7 @@ from mjdrive.utils.errors import UsageError
 REWARD_KINDS = ("softplus", "linear", "sigmoid")
 CRITIC_BOUNDS = ("tanh", "none")
 CRITIC_ACTIONS = ("executed", "labels")
+CRITIC_INPUTS = ("cameras", "state")
 # The settings of the first version here, before the authors' recipe: every change of the issue "GAIL
 # that learns" switched off. `GAILConfig(**FIRST_VERSION)` (BCGAILConfig: also FIRST_VERSION_ALPHA)
 # trains exactly as that version did; the ablation adds the changes back one at a time.
@@ -95,6 +96,12 @@ class GAILConfig(PPOConfig):
     sigmoid = sigmoid(D)."""
     critic_hidden: int = 100
     """Width of the critic's hidden FC layer (the authors: 100; the first version here: 512)."""
+    critic_input: str = "cameras"
+    """What the critic and its reward see: cameras, the policy's own observation (the paper); state, beyond the
+    paper, privileged low-dimensional state instead of images (the 9 measurements, the lateral offset and heading
+    error against the route, the distance to the next junction; the action) while the policy still drives from its
+    observation, as the privileged teachers of LBC and Roach and hGAIL's bird's-eye critic. It needs a dataset
+    with the privileged state (`mjdrive record` writes it) and makes the critic's steps nearly free."""
 
     def validate(self):
         super().validate()
@@ -102,7 +109,8 @@ class GAILConfig(PPOConfig):
             raise UsageError(f"{self.algorithm} needs --dataset: demonstrations recorded with `mjdrive record`")
         if self.reward not in REWARD_KINDS:
             raise UsageError(f"reward must be one of {', '.join(REWARD_KINDS)}, got {self.reward!r}")
-        for name, allowed in (("critic_bound", CRITIC_BOUNDS), ("critic_actions", CRITIC_ACTIONS)):
+        for name, allowed in (("critic_bound", CRITIC_BOUNDS), ("critic_actions", CRITIC_ACTIONS),
+                              ("critic_input", CRITIC_INPUTS)):
             if getattr(self, name) not in allowed:
                 raise UsageError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         for name in ("critic_updates", "critic_batch", "critic_epochs", "critic_warmup_epochs",

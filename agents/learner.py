@@ -30,7 +30,9 @@ log.jsonl, one JSON object per update:
     (the critic's reward on the rollout before normalisation; for PPO the task's), reward_mean (the
     reward PPO saw, after normalisation), start_hist (training episodes that ended in this rollout by
     where they started: counts in 10 equal bins of the route, its start in the first), interactions_per_s (this update, the
-    whole loop) and its split: env_s, inference_s, update_s, eval_s, other_s (seconds);
+    whole loop) and its split: env_s, inference_s, update_s, eval_s, other_s (seconds), collect_wait_s (the
+    loop's wait for its rollout: env and inference, or with --overlap what was left of collecting it beside the
+    update before, whose env_s and inference_s it then reports);
     actor_restarts: the actors restarted during this update (Ray backend), each {actor, update,
     command, episode_step, cause, pid, new_pid}; a restarted actor's whole rollout segment was
     collected again from the segment's start, its half segment unused (agents/rollout.collect).
@@ -38,7 +40,9 @@ log.jsonl, one JSON object per update:
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
+import copy
 import dataclasses
 import json
 import math
@@ -59,6 +63,7 @@ from mjdrive.agents.gail import GAILConfig, critic_epochs_at
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.agents.ppo import LOG_STD_UNBOUNDED, PPOConfig, normalise_advantages, ppo_loss
 from mjdrive.agents.rollout import ReturnNormaliser, collect, gae, stack_obs
+from mjdrive.agents.threads import inference_threads, torch_threads, update_threads
 from mjdrive.utils.errors import MjdriveError, UsageError
 
 # What may differ between a run and its resumption: the budget, and where the learner runs.
@@ -66,9 +71,11 @@ from mjdrive.utils.errors import MjdriveError, UsageError
 # So may the paths of the run and of its dataset, so that a run moved to another folder or machine
 # resumes there: the dataset's content is checked by its fingerprint instead.
 RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_cpus", "actor_gpus", "out",
-                     "dataset", "readout")  # readout: what evaluations drive, not how the policy learns
+                     "dataset", "readout",  # readout: what evaluations drive, not how the policy learns
+                     "threads", "inference_threads")  # where it runs (float sums may differ in their last bits)
 # settings added after checkpoints were written, with the value under which those trained
-ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED}
+ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED, "critic_input": "cameras", "threads": 0, "inference_threads": 0,
+               "overlap": False}
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
@@ -90,7 +97,8 @@ class ExpertData:
     "labels" (the expert's clean action, for BC) or "executed" (what drove the car during recording,
     noise included: what the critic compares with the policy's sampled actions)."""
 
-    def __init__(self, path: str, camera: dict | None, memory_limit: float = 4e9, need_executed: bool = False):
+    def __init__(self, path: str, camera: dict | None, memory_limit: float = 4e9, need_executed: bool = False,
+                 need_privileged: bool = False):
         from mjdrive.data.dataset import DemoDataset
 
         self.ds = DemoDataset(path)
@@ -101,7 +109,11 @@ class ExpertData:
                 raise UsageError(f"{path} has cameras {size}, the policy reads {camera['width']}x{camera['height']}: "
                                  f"record the dataset with --width {camera['width']} --height {camera['height']} "
                                  f"or pick the matching --preset")
-        self.keys = [k for k in self.ds.keys() if camera is not None or k != "cameras"]
+        if need_privileged and "privileged" not in self.ds.keys():
+            raise UsageError(f"{path} stores no privileged state (recorded by an older mjdrive), which the state critic "
+                             "reads: record it again with `mjdrive record`, or train with --critic-input cameras")
+        self.keys = [k for k in self.ds.keys() if (camera is not None or k != "cameras")
+                     and (need_privileged or k != "privileged")]
         self.n = self.ds.n_samples
         self.fingerprint = getattr(self.ds, "fingerprint", None) or str(Path(path).resolve())
         # decoded bytes, not the stored shape: a JPEG-coded file stores one entry per 8 samples
@@ -136,6 +148,8 @@ def actor_specs(config: PPOConfig) -> tuple[list[ActorSpec], ActorSpec]:
     size = config.camera_size
     cams = dict(cameras=size is not None, camera_size=size)
     restarts = dict(restart_back_off=config.restart_back_off, restart_after_completion=config.restart_after_completion)
+    if privileged_critic(config):  # the state critic reads it on the rollouts; the evaluator's policy does not
+        restarts["privileged"] = True
     train = [ActorSpec(config.task, config.seed * 1000 + k, dict(cams, mode="training", protocol="paper", **restarts))
              for k in range(config.actors)]
     kw = dict(cams, mode="evaluation", protocol=config.eval_protocol)
@@ -164,11 +178,19 @@ def make_policy(config: PPOConfig, height, width) -> PolicyNetwork:
     return policy
 
 
+def privileged_critic(config: PPOConfig) -> bool:
+    """Whether the run's critic reads the privileged state (--critic-input state)."""
+    return getattr(config, "critic_input", "cameras") == "state"
+
+
 def make_critic(config: GAILConfig, height, width, device="cpu") -> Critic:
+    if privileged_critic(config):
+        height = width = None  # no camera: the privileged state and the measurements
     return Critic(height, width, config.critic_hidden, config.critic_lr, config.critic_betas, config.gp_weight,
                   config.reward, device, eps=config.critic_eps, bound=config.critic_bound,
                   dropout=config.critic_dropout, ct_weight=config.critic_ct_weight,
-                  max_grad_norm=config.critic_max_grad_norm, target_encoding=config.target_encoding)
+                  max_grad_norm=config.critic_max_grad_norm, target_encoding=config.target_encoding,
+                  privileged=privileged_critic(config))
 
 
 def init_policy(policy: PolicyNetwork, state: dict) -> list[str]:
@@ -306,6 +328,13 @@ def evaluation_episode(evaluator: Actors, policy, device, generator=None) -> dic
         obs = [r.observation]
 
 
+def behaviour_policy(policy: PolicyNetwork, weights: dict) -> PolicyNetwork:
+    """A frozen copy of `policy` with `weights` (the policy of an update before, which --overlap collects with)."""
+    frozen = copy.deepcopy(policy)
+    frozen.load_state_dict(weights)
+    return frozen.eval().requires_grad_(False)
+
+
 def policy_std(policy) -> dict:
     """The policy's std per action (fixed, or where a learned one stands), for log.jsonl."""
     steer, throttle = map(float, policy.log_std.detach().exp())
@@ -346,8 +375,8 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
     bcgail = isinstance(config, BCGAILConfig)
     camera = camera_dict(config)
     height, width = (camera["height"], camera["width"]) if camera else (None, None)
-    expert = ExpertData(config.dataset, camera, need_executed=gail and config.critic_actions == "executed") \
-        if gail else None
+    expert = ExpertData(config.dataset, camera, need_executed=gail and config.critic_actions == "executed",
+                        need_privileged=privileged_critic(config)) if gail else None
     out = held.enter_context(atomic.exclusive(atomic.check_output_dir(config.out), "training run"))
     print(f"{config.algorithm} config: {json.dumps(_config_dict(config))}", flush=True)
 
@@ -358,8 +387,11 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
     critic = make_critic(config, height, width, device) if gail else None
     normaliser = ReturnNormaliser(config.actors, config.gamma)
     rng = np.random.default_rng(config.seed)
-    generator = torch.Generator().manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)  # action sampling (and the critic's mixes)
+    # with --overlap the rollout is sampled in a thread beside the critic's steps: each its own stream
+    critic_generator = torch.Generator().manual_seed(config.seed + 1) if config.overlap else generator
     updates, interactions, wall, best, log, evals, actor_states = 0, 0, 0.0, -math.inf, [], [], None
+    next_behaviour = None  # --overlap: the weights the next rollout is collected with (one update behind)
 
     last = out / "last.pt"
     if last.exists():
@@ -372,6 +404,9 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
         normaliser.load_state_dict(ck["normaliser"])
         rng.bit_generator.state = ck["numpy_rng"]
         generator.set_state(ck["torch_rng"])
+        if config.overlap:
+            critic_generator.set_state(ck["critic_torch_rng"])
+            next_behaviour = ck["next_behaviour"]
         if ck.get("torch_global_rng") is not None:
             torch.set_rng_state(ck["torch_global_rng"])
         updates, interactions, wall, best = ck["updates"], ck["interactions"], ck["wall_time"], ck["best_eval"]
@@ -401,8 +436,11 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
             return data
         return {**data, "optimizer": optimizer.state_dict(), "critic": critic.state_dict() if critic else None,
                 "normaliser": normaliser.state_dict(), "numpy_rng": rng.bit_generator.state,
-                "torch_rng": generator.get_state(), "torch_global_rng": torch.get_rng_state(), "wall_time": wall, "log": log, "evals": evals,
-                "actors": actor_states, "dataset_fingerprint": expert.fingerprint if expert else None}
+                "torch_rng": sampling_state if config.overlap else generator.get_state(),
+                "torch_global_rng": torch.get_rng_state(), "wall_time": wall, "log": log, "evals": evals,
+                "actors": actor_states, "dataset_fingerprint": expert.fingerprint if expert else None,
+                **({"critic_torch_rng": critic_generator.get_state(), "next_behaviour": next_behaviour}
+                   if config.overlap else {})}
 
     train_specs, eval_spec = actor_specs(config)
     title = (f"{NAMES[config.algorithm]} on {config.task} ({config.preset} preset, {config.actors} actors, "
@@ -412,22 +450,45 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                desc=f"train {config.algorithm} {config.task}", disable=not progress, smoothing=0.3)
     t_start = time.perf_counter() - wall
     saved = updates  # the update last.pt holds (named if an actor fails)
+    n_update_threads, n_inference_threads = update_threads(config), inference_threads(config)
+    sampling_state = generator.get_state()  # --overlap: the sampling stream where the next rollout starts
+
+    def gather(behaviour, start_obs):
+        with torch_threads(n_inference_threads):
+            return collect(actors, behaviour, start_obs, steps_per_actor, generator, device, bar.update)
+
     try:
         with make_actors(config, train_specs) as actors, \
-                Actors([eval_spec], timeout=config.actor_timeout) as evaluator:
+                Actors([eval_spec], timeout=config.actor_timeout) as evaluator, \
+                concurrent.futures.ThreadPoolExecutor(1, "mjdrive-collect") as background:
             obs = actors.set_state(actor_states) if actor_states else actors.reset()
             if actor_states is None:
                 actor_states = actors.get_state()
                 wall = time.perf_counter() - t_start
                 save_checkpoint(last, payload())  # a failure before the first update resumes from here
+            pending = None  # --overlap: the next rollout, being collected
+            held.enter_context(torch_threads(n_update_threads))  # the main thread's, set back when the run ends
             while interactions < config.interactions:
                 t0 = time.perf_counter()
-                rollout, obs = collect(actors, policy, obs, steps_per_actor, generator, device, bar.update)
+                if pending is not None:
+                    rollout, obs = pending.result()
+                    pending = None
+                else:  # a resumed --overlap run collects its next rollout with the policy it was due to
+                    rollout, obs = gather(policy if next_behaviour is None else behaviour_policy(policy, next_behaviour),
+                                          obs)
+                if config.overlap:
+                    # the next rollout starts here and drives the policy as it is before this update; last.pt
+                    # holds where it starts, so a resume collects it again exactly (this one is not stored)
+                    actor_states, sampling_state = actors.get_state(), generator.get_state()
+                    restarts = actors.pop_restarts()  # before the next rollout starts using the actors
+                    next_behaviour = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+                    if interactions + rollout.n_steps < config.interactions:
+                        pending = background.submit(gather, behaviour_policy(policy, next_behaviour), obs)
                 t1 = time.perf_counter()
                 entry = {}
                 if gail:  # the critic learns first; its rewards then drive PPO
                     entry.update(critic_estimate(critic, rollout, expert, config, updates))
-                    entry.update(critic_update(critic, rollout, expert, config, rng, generator, updates))
+                    entry.update(critic_update(critic, rollout, expert, config, rng, critic_generator, updates))
                     rewards = critic_rewards(critic, rollout)
                 else:
                     rewards = rollout.env_rewards
@@ -445,11 +506,12 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
 
                 evaluation = stochastic = None
                 if config.eval_every and updates % config.eval_every == 0:
-                    evaluation = evaluation_episode(evaluator, policy, device)
-                    evals.append(_eval_entry(evaluation, updates, interactions))
-                    if config.eval_stochastic:  # its own stream, seeded per update: training's is untouched
-                        sampler = torch.Generator(device=device).manual_seed(config.seed * 1_000_003 + updates)
-                        stochastic = evaluation_episode(evaluator, policy, device, sampler)
+                    with torch_threads(n_inference_threads):
+                        evaluation = evaluation_episode(evaluator, policy, device)
+                        evals.append(_eval_entry(evaluation, updates, interactions))
+                        if config.eval_stochastic:  # its own stream, seeded per update: training's is untouched
+                            sampler = torch.Generator(device=device).manual_seed(config.seed * 1_000_003 + updates)
+                            stochastic = evaluation_episode(evaluator, policy, device, sampler)
                 t3 = time.perf_counter()
                 scores = [e["paper_score"] for e in rollout.episodes]
                 entry = {"update": updates, "interactions": interactions, "wall_time": None,
@@ -467,15 +529,20 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                 if evaluation and evaluation["paper_score"] > best:
                     best = evaluation["paper_score"]
                     save_checkpoint(out / "best.pt", payload(best_only=True))
-                actor_states = actors.get_state()
+                if not config.overlap:  # (with --overlap it was taken where the next rollout started)
+                    actor_states = actors.get_state()
                 # this update's restarts: those in its rollout (their columns re-collected) and one in
-                # the snapshot just taken (re-collected in the next rollout)
-                entry["actor_restarts"] = [{**r, "update": updates} for r in actors.pop_restarts()]
+                # the snapshot just taken (re-collected in the next rollout); with --overlap, those of
+                # the next rollout are counted with it
+                entry["actor_restarts"] = [{**r, "update": updates} for r in
+                                           (restarts if config.overlap else actors.pop_restarts())]
                 if evaluation:
                     plot_curve(log + [entry], out / "curve.png", title, evals[-1]["paper_score_max"])
                     write_training_rrd(out / "train.rrd", config.task, evals)
                 t4 = time.perf_counter()
-                entry["other_s"] = (t4 - t0) - (rollout.env_time + rollout.inference_time) - (t2 - t1) - (t3 - t2)
+                entry["collect_wait_s"] = t1 - t0  # with --overlap, what the collection beside the last update left
+                entry["other_s"] = (t4 - t3) if config.overlap else \
+                    (t4 - t0) - (rollout.env_time + rollout.inference_time) - (t2 - t1) - (t3 - t2)
                 entry["interactions_per_s"] = rollout.n_steps / (t4 - t0)
                 wall = t4 - t_start
                 entry["wall_time"] = wall

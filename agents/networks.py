@@ -13,6 +13,9 @@ on the long route, whose sparse points lie up to 263.5 m apart, that reaches 5.3
 direction and compresses its distance d to log(1 + d / 10 m) (at most 3.7 on the long route,
 0.1 per metre near the car). A checkpoint's config names the encoding it was trained with.
 
+A privileged critic (`--critic-input state`, beyond the paper) reads no camera: the 9 measurements, the
+task's privileged state (lateral offset, heading error, distance to the next junction) and the action.
+
 Inputs are normalised inside the modules, so callers pass raw observations: cameras uint8
 (B, 3, H, W, 3), speed (B, 1) m/s, target (B, 2) metres, command (B, 6). Networks built with
 `height=None` read no cameras (state-only tasks).
@@ -31,6 +34,10 @@ SPEED_SCALE = 10.0  # m/s
 TARGET_SCALE = 50.0  # metres, "linear": the short route's sparse points are up to ~50 m apart
 TARGET_LOG_SCALE = 10.0  # metres, "log": distance d enters as log(1 + d / 10)
 N_MEASUREMENTS = 9
+# the task's `privileged` observation as a privileged critic reads it: lateral offset / 2 m,
+# heading error in rad, distance to the next junction as log(1 + d / 10 m)
+LATERAL_SCALE = 2.0  # metres: a lane is 3.5 m wide, lane invasion starts near 1 m off its centre
+N_PRIVILEGED = 3
 
 
 def encode_target(target: torch.Tensor, encoding: str) -> torch.Tensor:
@@ -44,6 +51,22 @@ def encode_target(target: torch.Tensor, encoding: str) -> torch.Tensor:
     scale = torch.where(d > 1e-6, torch.log1p(d / TARGET_LOG_SCALE) / d.clamp_min(1e-6),
                         torch.full_like(d, 1.0 / TARGET_LOG_SCALE))
     return target * scale
+
+
+class Dropout(nn.Module):
+    """Inverted dropout, as nn.Dropout, its mask drawn as uniform >= p: torch's Bernoulli sampler
+    on the CPU took ~4x as long for the same mask (65 against 16 ms over a critic's first conv map of
+    128 x 32 x 26 x 47), which made dropout ~40% of a camera critic's step (docs/learner_speed.md)."""
+
+    def __init__(self, p: float):
+        super().__init__()
+        self.p = float(p)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0:
+            return x
+        keep = torch.rand_like(x) >= self.p  # rand_like keeps x's memory format (channels-last)
+        return x * keep / (1.0 - self.p)
 
 
 def conv_output_size(height: int, width: int, layers: int = 4) -> tuple[int, int]:
@@ -61,14 +84,18 @@ class Encoder(nn.Module):
     GAIL gradient penalty differentiates with respect to those inputs."""
 
     def __init__(self, height: int | None, width: int | None, target_encoding: str = "linear",
-                 dropout: float = 0.0):
+                 dropout: float = 0.0, privileged: bool = False):
         super().__init__()
         self.height, self.width = height, width
         encode_target(torch.zeros(1, 2), target_encoding)  # refuses an unknown one here
         self.target_encoding = target_encoding
+        self.privileged = privileged  # the privileged state joins the measurements
+        n_measurements = N_MEASUREMENTS + (N_PRIVILEGED if privileged else 0)
+        self.keys = (() if height is None else ("cameras",)) + ("speed", "target", "command") + \
+            (("privileged",) if privileged else ())
         if height is None:
             self.conv = None
-            self.n_features = N_MEASUREMENTS
+            self.n_features = n_measurements
             return
         h, w = conv_output_size(height, width)
         if h < 1 or w < 1:
@@ -77,16 +104,19 @@ class Encoder(nn.Module):
         layers, c_in = [], 9
         for c_out in (32, 64, 128, 256):
             layers += [nn.Conv2d(c_in, c_out, kernel_size=4, stride=2), nn.LeakyReLU()]
-            layers += [nn.Dropout(dropout)] if dropout else []
+            layers += [Dropout(dropout)] if dropout else []
             c_in = c_out
         # channels-last (NHWC) convolutions: oneDNN's fast path on CPU, 1.8x the NCHW update
         # here (benchmarks/learner_update.py); cuDNN takes them too
         self.conv = nn.Sequential(*layers).to(memory_format=torch.channels_last)
-        self.n_features = 256 * h * w + N_MEASUREMENTS
+        self.n_features = 256 * h * w + n_measurements
 
     def measurements(self, obs) -> torch.Tensor:
-        return torch.cat([obs["speed"] / SPEED_SCALE, encode_target(obs["target"].float(), self.target_encoding),
-                          obs["command"]], dim=-1)
+        parts = [obs["speed"] / SPEED_SCALE, encode_target(obs["target"].float(), self.target_encoding), obs["command"]]
+        if self.privileged:
+            p = obs["privileged"].float()
+            parts.append(torch.stack([p[:, 0] / LATERAL_SCALE, p[:, 1], torch.log1p(p[:, 2].clamp_min(0) / 10.0)], -1))
+        return torch.cat(parts, dim=-1)
 
     def normalise(self, obs) -> tuple[torch.Tensor | None, torch.Tensor]:
         images = None
@@ -186,14 +216,16 @@ class PolicyNetwork(nn.Module):
 
 class Discriminator(nn.Module):
     """GAIL critic D(s, a): same shape as the policy, the action as two extra inputs; `dropout`
-    after every conv layer and the hidden layer (active in train mode only)."""
+    after every conv layer and the hidden layer (active in train mode only). With `privileged` the
+    measurements include the task's privileged state; with `height=None` too it reads no camera
+    (the privileged state critic, `--critic-input state`)."""
 
     def __init__(self, height: int | None = 144, width: int | None = 256, hidden: int = 512,
-                 target_encoding: str = "linear", dropout: float = 0.0):
+                 target_encoding: str = "linear", dropout: float = 0.0, privileged: bool = False):
         super().__init__()
-        self.encoder = Encoder(height, width, target_encoding, dropout)
+        self.encoder = Encoder(height, width, target_encoding, dropout, privileged)
         self.hidden = nn.Sequential(nn.Linear(self.encoder.n_features + 2, hidden), nn.LeakyReLU(),
-                                    *([nn.Dropout(dropout)] if dropout else []))
+                                    *([Dropout(dropout)] if dropout else []))
         self.out = nn.Linear(hidden, 1)
 
     def score_and_hidden(self, images, measurements, action) -> tuple[torch.Tensor, torch.Tensor]:
@@ -214,8 +246,8 @@ def to_tensors(obs: dict, device="cpu") -> dict:
     import numpy as np
 
     out = {}
-    for k in ("cameras", "speed", "target", "command"):
-        if k not in obs:  # state-only observations have no cameras
+    for k in ("cameras", "speed", "target", "command", "privileged"):
+        if k not in obs:  # state-only observations have no cameras, most none of the privileged state
             continue
         v = np.asarray(obs[k])
         if k == "cameras" and v.ndim == 4 or k != "cameras" and v.ndim == 1:

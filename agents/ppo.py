@@ -140,6 +140,16 @@ class PPOConfig:
     a local Ray."""
     actor_gpus: float = 0.0
     """GPU share each Ray actor reserves to render its cameras on (EGL on the GPU); 0: render on the CPU."""
+    threads: int = 0
+    """Torch threads of the learner's update (critic and PPO steps); 0: every core this process may run on, less
+    one per actor stepping beside it with --overlap (agents/threads.py, measured in docs/learner_speed.md)."""
+    inference_threads: int = 0
+    """Torch threads of the policy's forward passes while the actors collect; 0: one (more only spin against
+    the actors on a small machine: docs/learner_speed.md)."""
+    overlap: bool = False
+    """Collect the next rollout while the learner updates on this one (as APPO / IMPALA): the actors drive
+    the policy of one update before, whose log-probabilities PPO's ratio uses, so the loop waits for the
+    slower of the two instead of their sum. Off: the paper's alternation."""
 
     def resolved(self) -> "PPOConfig":
         """A copy with the task's Table I values filled in, checked."""
@@ -157,6 +167,9 @@ class PPOConfig:
         for name in ("actors", "interactions", "epochs", "timesteps_per_update", "minibatch_size", "hidden"):
             if getattr(self, name) < 1:
                 raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+        for name in ("threads", "inference_threads"):
+            if getattr(self, name) < 0:
+                raise UsageError(f"{name} must be >= 0 (0: chosen for the cores there are), got {getattr(self, name)}")
         if self.timesteps_per_update % self.actors:
             raise UsageError(f"timesteps_per_update ({self.timesteps_per_update}) must be a multiple of actors "
                              f"({self.actors}): each actor collects the same number of steps")

@@ -17,7 +17,7 @@ import torch
 
 from mjdrive.agents.networks import to_tensors
 
-OBS_KEYS = ("cameras", "speed", "target", "command")
+OBS_KEYS = ("cameras", "speed", "target", "command", "privileged")  # privileged: for a state critic
 
 
 @dataclasses.dataclass

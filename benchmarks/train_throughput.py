@@ -7,11 +7,19 @@ For each actor count N (and the chosen preset and algorithm), on the same machin
              observation, what each actor would pay if it ran the policy itself)
   update     the learner's update on one stored rollout of T steps (critic steps, critic rewards,
              GAE, PPO epochs, BC term): s
-  loop       `mjdrive train` itself for a few updates (evaluation off): interactions/s
-  ratio      loop time per interaction / (env + inference + update per interaction); target <= 1.15
+  loop       `mjdrive train` itself for a few updates (evaluation off): interactions/s, and the
+             policy's inference per step inside it against `inference` alone (target <= 1.5)
+  ratio      loop time per interaction / (env + inference + update per interaction); target <= 1.15,
+             and below 1 with --overlap (collection beside the update)
+
+`--critic-input cameras state` measures the paper's camera critic and the privileged state critic
+(the dataset must hold the privileged state: record it with this mjdrive); `--overlap` adds a loop
+with --overlap to each row. Threads are the learner's defaults (agents/threads.py) unless
+`--threads` / `--inference-threads` are given.
 
 Usage: python benchmarks/train_throughput.py --dataset data/short_fast.h5 [--preset fast|paper|state]
-           [--algorithm ppo|gail|bcgail] [--actors 1 2 10] [--updates 2] [--json out.json]
+           [--algorithm ppo|gail|bcgail] [--actors 1 2 10] [--critic-input cameras state] [--overlap]
+           [--updates 2] [--json out.json]
 """
 
 from __future__ import annotations
@@ -33,20 +41,24 @@ from mjdrive.agents.learner import (ExpertData, actor_specs, camera_dict, critic
 from mjdrive.agents.networks import to_tensors
 from mjdrive.agents.ppo import PPOConfig
 from mjdrive.agents.rollout import collect, gae, stack_obs
+from mjdrive.agents.threads import inference_threads, torch_threads, update_threads
 
 CONFIGS = {"ppo": PPOConfig, "gail": GAILConfig, "bcgail": BCGAILConfig}
 
 
-def measure(cls, n: int, args) -> dict:
+def measure(cls, n: int, args, critic_input: str | None) -> dict:
+    extra = dict(threads=args.threads, inference_threads=args.inference_threads)
+    if critic_input is not None:
+        extra["critic_input"] = critic_input
     config = cls(dataset=args.dataset, preset=args.preset, actors=n, eval_every=0,
-                 timesteps_per_update=args.timesteps, out="").resolved()
+                 timesteps_per_update=args.timesteps, out="", **extra).resolved()
     camera = camera_dict(config)
     h, w = (camera["height"], camera["width"]) if camera else (None, None)
     torch.manual_seed(0)
     policy = make_policy(config, h, w)
     specs, _ = actor_specs(config)
     steps = config.timesteps_per_update // n
-    with Actors(specs) as actors:
+    with Actors(specs) as actors, torch_threads(inference_threads(config)):
         obs = actors.reset()
         rollout, _ = collect(actors, policy, obs, steps, torch.Generator().manual_seed(0))
         # the bare env replays the policy's own actions, so episodes end (and reset) as often
@@ -70,35 +82,54 @@ def measure(cls, n: int, args) -> dict:
             inference_one = (time.perf_counter() - t0) / 20  # what one actor would pay per step
     optimizer = torch.optim.Adam(policy.parameters(), lr=config.lr, eps=config.adam_eps, betas=config.adam_betas)
     rng = np.random.default_rng(0)
-    t0 = time.perf_counter()
     expert = None
     rewards = rollout.env_rewards
-    if isinstance(config, GAILConfig):
-        expert = ExpertData(config.dataset, camera, need_executed=config.critic_actions == "executed")
+    critic_s = 0.0
+    with torch_threads(update_threads(config)):
         t0 = time.perf_counter()
-        critic = make_critic(config, h, w)
-        # an update after the warm-up: the critic's steady-state cost
-        critic_update(critic, rollout, expert, config, rng, None, update=config.critic_warmup_updates)
-        rewards = critic_rewards(critic, rollout)
-    adv, ret = gae(rewards, rollout.values, rollout.dones, rollout.trunc_values, rollout.last_values, 0.99, 0.95)
-    ppo_update(policy, optimizer, rollout, adv, ret, config, rng, expert if isinstance(config, BCGAILConfig) else None,
-               0.5)
-    update = time.perf_counter() - t0
+        if isinstance(config, GAILConfig):
+            expert = ExpertData(config.dataset, camera, need_executed=config.critic_actions == "executed",
+                                need_privileged=config.critic_input == "state")
+            t0 = time.perf_counter()
+            critic = make_critic(config, h, w)
+            # an update after the warm-up: the critic's steady-state cost
+            critic_update(critic, rollout, expert, config, rng, None, update=config.critic_warmup_updates)
+            rewards = critic_rewards(critic, rollout)
+            critic_s = time.perf_counter() - t0
+        adv, ret = gae(rewards, rollout.values, rollout.dones, rollout.trunc_values, rollout.last_values, 0.99, 0.95)
+        ppo_update(policy, optimizer, rollout, adv, ret, config, rng,
+                   expert if isinstance(config, BCGAILConfig) else None, 0.5)
+        update = time.perf_counter() - t0
+    parts_s = steps * (env_step + inference) + update
+    row = {"actors": n, "preset": args.preset, "algorithm": args.algorithm, "critic_input": critic_input,
+           "T": config.timesteps_per_update, "env_steps_per_s": n / env_step, "inference_ms": 1e3 * inference,
+           "inference_one_ms": 1e3 * inference_one, "update_s": update, "critic_s": critic_s, "parts_s": parts_s}
+    for overlap in (False, True) if args.overlap else (False,):
+        loop = run_loop(cls, config, args, extra, overlap)
+        key = "overlap_" if overlap else ""
+        row.update({f"{key}loop_interactions_per_s": config.timesteps_per_update / loop["s"],
+                    f"{key}loop_split_s": loop["split"], f"{key}ratio_loop_to_parts": loop["s"] / parts_s,
+                    f"{key}loop_inference_ms": 1e3 * loop["split"]["inference_s"] / steps})
+    row["inference_in_loop_vs_alone"] = row["loop_inference_ms"] / row["inference_ms"]
+    return row
 
+
+def run_loop(cls, config, args, extra: dict, overlap: bool) -> dict:
+    """`mjdrive train` for `args.updates` updates; the time per update and its split, averaged
+    over the updates after the first (which, with --overlap, has nothing to overlap with). GAIL's
+    critic runs its steady-state schedule from the first update (no warm-up), as in the parts."""
+    if issubclass(cls, GAILConfig):
+        extra = {**extra, "critic_warmup_updates": 0}
     with tempfile.TemporaryDirectory() as out:
-        loop_config = cls(dataset=args.dataset, preset=args.preset, actors=n, eval_every=0, out=out,
+        loop_config = cls(dataset=args.dataset, preset=args.preset, actors=config.actors, eval_every=0, out=out,
                           timesteps_per_update=config.timesteps_per_update,
-                          interactions=config.timesteps_per_update * args.updates)
+                          interactions=config.timesteps_per_update * args.updates, overlap=overlap, **extra)
         train(loop_config, progress=False)
         log = [json.loads(line) for line in open(f"{out}/log.jsonl")]
-    loop_s = float(np.mean([config.timesteps_per_update / e["interactions_per_s"] for e in log]))
-    parts_s = steps * (env_step + inference) + update
-    split = {k: float(np.mean([e[k] for e in log])) for k in ("env_s", "inference_s", "update_s", "other_s")}
-    return {"actors": n, "preset": args.preset, "algorithm": args.algorithm, "T": config.timesteps_per_update,
-            "env_steps_per_s": n / env_step, "inference_ms": 1e3 * inference,
-            "inference_one_ms": 1e3 * inference_one, "update_s": update,
-            "loop_interactions_per_s": config.timesteps_per_update / loop_s,
-            "loop_split_s": split, "ratio_loop_to_parts": loop_s / parts_s}
+    log = log[1:] if len(log) > 1 else log
+    return {"s": float(np.mean([config.timesteps_per_update / e["interactions_per_s"] for e in log])),
+            "split": {k: float(np.mean([e[k] for e in log]))
+                      for k in ("env_s", "inference_s", "update_s", "other_s", "collect_wait_s")}}
 
 
 def main():
@@ -108,21 +139,35 @@ def main():
     ap.add_argument("--algorithm", default="gail", choices=tuple(CONFIGS))
     ap.add_argument("--actors", type=int, nargs="+", default=[1, 2, 10])
     ap.add_argument("--timesteps", type=int, default=2400)
-    ap.add_argument("--updates", type=int, default=2)
+    ap.add_argument("--updates", type=int, default=3, help="updates per loop; the first is not averaged")
+    ap.add_argument("--critic-input", nargs="+", default=["cameras"], choices=("cameras", "state"))
+    ap.add_argument("--overlap", action="store_true", help="also time each loop with --overlap")
+    ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--inference-threads", type=int, default=0)
     ap.add_argument("--json")
     args = ap.parse_args()
     rows = []
+    inputs = args.critic_input if args.algorithm != "ppo" else [None]
     for n in args.actors:
-        r = measure(CONFIGS[args.algorithm], n, args)
-        rows.append(r)
-        s = r["loop_split_s"]
-        print(f"{n:3d} actors | env {r['env_steps_per_s']:7.1f} steps/s | inference {r['inference_ms']:6.2f} ms "
-              f"(batch of 1: {r['inference_one_ms']:.2f} ms) | "
-              f"update {r['update_s']:6.1f} s | loop {r['loop_interactions_per_s']:6.1f} interactions/s "
-              f"(env {s['env_s']:.1f} s, inference {s['inference_s']:.1f} s, update {s['update_s']:.1f} s, "
-              f"other {s['other_s']:.2f} s) | loop/parts {r['ratio_loop_to_parts']:.3f}", flush=True)
-    if len(rows) > 1 and rows[0]["actors"] == 1 and rows[1]["actors"] == 2:
-        print(f"bare env steps/s, 2 actors / 1 actor: {rows[1]['env_steps_per_s'] / rows[0]['env_steps_per_s']:.2f}")
+        for critic_input in inputs:
+            r = measure(CONFIGS[args.algorithm], n, args, critic_input)
+            rows.append(r)
+            s = r["loop_split_s"]
+            print(f"{n:3d} actors{'' if critic_input is None else ', ' + critic_input + ' critic'} | "
+                  f"env {r['env_steps_per_s']:7.1f} steps/s | inference {r['inference_ms']:6.2f} ms "
+                  f"(batch of 1: {r['inference_one_ms']:.2f} ms; in the loop {r['loop_inference_ms']:.2f} ms, "
+                  f"{r['inference_in_loop_vs_alone']:.2f}x) | update {r['update_s']:6.1f} s "
+                  f"(critic {r['critic_s']:.1f} s) | loop {r['loop_interactions_per_s']:6.1f} interactions/s "
+                  f"(env {s['env_s']:.1f} s, inference {s['inference_s']:.1f} s, update {s['update_s']:.1f} s, "
+                  f"other {s['other_s']:.2f} s) | loop/parts {r['ratio_loop_to_parts']:.3f}", flush=True)
+            if args.overlap:
+                o = r["overlap_loop_split_s"]
+                print(f"{'':13s}--overlap: loop {r['overlap_loop_interactions_per_s']:6.1f} interactions/s "
+                      f"(waited {o['collect_wait_s']:.1f} s for its rollout, update {o['update_s']:.1f} s) | "
+                      f"loop/parts {r['overlap_ratio_loop_to_parts']:.3f}", flush=True)
+    one, two = ([r for r in rows if r["actors"] == k] for k in (1, 2))
+    if one and two:
+        print(f"bare env steps/s, 2 actors / 1 actor: {two[0]['env_steps_per_s'] / one[0]['env_steps_per_s']:.2f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1, allow_nan=False)

@@ -94,6 +94,11 @@ class TaskConfig:
     lighting: str = "default"
     """The look: default (the current one), noon, dusk, overcast, or random (drawn per episode
     from the task's seed)."""
+    privileged: bool = False
+    """Add the observation `privileged`: the car's signed lateral offset from the route (m, left
+    positive), its heading error against the route (rad) and the distance along the route to the next
+    junction (m; 0 inside one, to the route's end when none is left). For privileged critics and
+    datasets, not for policies (the paper's agent does not see it)."""
 
     def __post_init__(self):
         for name, allowed in (("mode", MODES), ("protocol", PROTOCOL_NAMES), ("split", SPLITS),
@@ -187,7 +192,8 @@ def make_task_environment(route_or_fn, seed=None, config: TaskConfig = TaskConfi
                   infraction_config=config.infraction_config,
                   random=seed, end_on=PROTOCOLS[config.protocol], render_xml=render_xml,
                   full_model=config.full_model, traffic=traffic,
-                  lighting=config.lighting, name=name, town=town)
+                  lighting=config.lighting, name=name, town=town,
+                  privileged=config.privileged)
     if callable(route_or_fn):
         task = RouteTask(net, route_fn=route_or_fn, **kwargs)
     else:

@@ -36,6 +36,7 @@ from mjdrive.sim.lighting import lighting as named_lighting
 from mjdrive.rules.route import ProgressTracker, RoadOption, Route
 from mjdrive.rules.scoring import EpisodeRecord
 from mjdrive.sim.sensors import CameraConfig, CameraRig
+from mjdrive.sim.town.geometry import wrap_angle
 from mjdrive.sim.world import SUBSTEPS, World, compiled_model
 from mjdrive.utils.errors import StateError, UsageError
 
@@ -75,7 +76,7 @@ class RouteTask(base.Task):
                  infraction_config: InfractionConfig = InfractionConfig(), end_on=END_ON_ANY, random=None,
                  render_xml: str | None = None, full_model: bool = False, traffic=None, lighting=None,
                  restart_back_off: float = 0.0, restart_after_completion: str = "random", name: str | None = None,
-                 town: str | None = None):
+                 town: str | None = None, privileged: bool = False):
         if mode not in (EVALUATION, TRAINING):
             raise UsageError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
         if (route is None) == (route_fn is None):
@@ -93,6 +94,7 @@ class RouteTask(base.Task):
         self.restart_back_off = float(restart_back_off)  # metres of route before the infraction point
         self.restart_after_completion = restart_after_completion
         self.brake = brake
+        self.privileged = bool(privileged)  # the `privileged` observation (TaskConfig.privileged)
         self.infraction_config = infraction_config
         unknown = set(end_on) - set(KINDS)
         if unknown:
@@ -200,6 +202,8 @@ class RouteTask(base.Task):
         obs["speed"] = specs.Array((1,), np.float32, name="speed")
         obs["target"] = specs.Array((2,), np.float32, name="target")
         obs["command"] = specs.BoundedArray((len(RoadOption),), np.float32, 0.0, 1.0, name="command")
+        if self.privileged:
+            obs["privileged"] = specs.Array((3,), np.float32, name="privileged")
         return obs
 
     # -- stepping ------------------------------------------------------------------------------
@@ -301,8 +305,24 @@ class RouteTask(base.Task):
         cmd = np.zeros(len(RoadOption), dtype=np.float32)
         cmd[int(self.tracker.command(target_index))] = 1.0
         obs["command"] = cmd
+        if self.privileged:
+            obs["privileged"] = self._privileged_state(w)
         self._last_obs = obs
         return obs
+
+    def _privileged_state(self, w) -> np.ndarray:
+        """[lateral offset m (left +), heading error rad, route distance to the next junction m]."""
+        route = self.route
+        s, r = self.tracker.project(w.position[:2])
+        heading_error = float(wrap_angle(w.heading - route.path.heading_at(s)))
+        i = int(np.searchsorted(route.dense_s, s, side="right")) - 1
+        if i >= 0 and route.in_junction[i]:
+            to_junction = 0.0
+        else:
+            ahead = np.flatnonzero(route.in_junction[max(i, 0):])
+            end = route.dense_s[max(i, 0) + ahead[0]] if len(ahead) else route.dense_s[-1]
+            to_junction = max(0.0, float(end - s))
+        return np.array([r, heading_error, to_junction], dtype=np.float32)
 
     def get_reward(self, physics):
         return float(self.new_points)

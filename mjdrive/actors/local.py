@@ -24,6 +24,7 @@ backends on this machine and by the command line before any work.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import multiprocessing
 import os
@@ -34,8 +35,10 @@ import numpy as np
 from mjdrive.utils.errors import MjdriveError, UsageError
 
 # llvmpipe starts one render thread per core in every context; with several actors per core
-# those threads only compete (measured: benchmarks/train_throughput.py)
-DEFAULT_ENV = {"LP_NUM_THREADS": "1"}
+# those threads only compete (measured: benchmarks/train_throughput.py). An actor is one thread of
+# work: numpy's BLAS and any OpenMP runtime get one thread too (docs/learner_speed.md), read when
+# they load, so these are set before the actor's process starts, not inside it.
+DEFAULT_ENV = {"LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 START_TIMEOUT = 600.0  # seconds for an actor to build its task (town compile, GL context)
 # The most actors one machine runs: each is a process with its own task and GL context (~230 MB
 # with cameras), stepped in lock step, so past a few per core they only wait for each other.
@@ -182,6 +185,21 @@ def _serve(conn, spec: ActorSpec, env_vars: dict):
         conn.send(handler.answer(cmd, arg))
 
 
+@contextlib.contextmanager
+def _environment(env_vars: dict):
+    """os.environ with `env_vars` set, restored after (the learner's own thread settings stay its own)."""
+    before = {k: os.environ.get(k) for k in env_vars}
+    os.environ.update(env_vars)
+    try:
+        yield
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _exit_cause(code) -> str:
     return f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
 
@@ -236,7 +254,8 @@ class Actors(ActorGroup):
             for i, spec in enumerate(self.specs):
                 parent, child = ctx.Pipe()
                 p = ctx.Process(target=_serve, args=(child, spec, env), name=f"mjdrive-actor-{i}", daemon=True)
-                p.start()
+                with _environment(env):  # a spawned process starts with this process's environment
+                    p.start()
                 child.close()
                 self.conns.append(parent)
                 self.processes.append(p)

@@ -17,6 +17,9 @@ Layout of a dataset file (format "mjdrive-demos", version 2), N samples in E epi
            are read as they are. `benchmarks/dataset_codecs.py` measures the codecs.
     /observations/speed    (N, 1) float32      /observations/target  (N, 2) float32
     /observations/command  (N, 6) float32      /actions              (N, 2) float32 [steer, throttle]
+    /observations/privileged (N, 3) float32: lateral offset, heading error, distance to the next junction
+           (the task's `privileged` observation; for privileged critics, never for policies); files
+           recorded before it came have none
     /executed_actions (N, 2) float32: what drove the car; /actions is the expert's action without
            its steering noise, the label to imitate (noise injection as in DART, Laskey et al. 2017)
     /rewards (N,) float32  /poses (N, 3) float64 [x, y, heading] of the car when observed
@@ -72,7 +75,7 @@ from mjdrive.utils.versions import package_versions
 
 FORMAT, VERSION = "mjdrive-demos", 2
 READABLE_VERSIONS = (1, 2)
-OBS_KEYS = ("cameras", "speed", "target", "command")
+OBS_KEYS = ("cameras", "speed", "target", "command", "privileged")  # privileged: files recorded since it came
 CHUNK = 8
 CODECS = ("jpeg", "zstd", "gzip")  # gzip: version 1's layout, kept for tests of old files
 DEFAULT_QUALITY = 70
@@ -81,6 +84,7 @@ DIGESTS = "checksums/observations/cameras"  # sha256 of each JPEG entry
 CHECKSUMS = "fletcher32+sha256"  # attrs["checksums"] of a verified file
 # what each array holds per sample; any other array in a file is refused
 PER_SAMPLE = {"observations/speed": (1,), "observations/target": (2,), "observations/command": (6,),
+              "observations/privileged": (3,),
               "actions": (2,), "executed_actions": (2,), "rewards": (), "poses": (3,)}
 REQUIRED = ("observations/speed", "observations/target", "observations/command", "actions", "episodes/start",
             "episodes/length")
@@ -312,7 +316,7 @@ class DatasetWriter:
                     paper_score: int, executed_actions=None):
         n = len(actions)
         for k in OBS_KEYS:
-            if k == "cameras" and not self.cameras:
+            if k == "cameras" and not self.cameras or k not in observations:
                 continue
             if k == "cameras" and self.codec == "jpeg":
                 self._append_jpeg(observations[k])
@@ -437,7 +441,8 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
     from mjdrive.sim.sensors import CameraConfig
     from tqdm import tqdm
 
-    env = mjdrive.tasks.load(task, seed=seed, cameras=cameras, camera_size=camera_size)
+    # the privileged state too, for critics that read it (--critic-input state); policies do not
+    env = mjdrive.tasks.load(task, seed=seed, cameras=cameras, camera_size=camera_size, privileged=True)
     config = ExpertConfig(steer_noise=steer_noise)
     t = env.task
     writer = DatasetWriter(out, task, t.cameras or CameraConfig(), t.network.spec, config, cameras,

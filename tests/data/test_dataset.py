@@ -22,8 +22,16 @@ def test_recorded_dataset_contents(short_dataset):
     path, summary = short_dataset
     ds = DemoDataset(path, camera_config=CameraConfig(width=64, height=36))
     assert ds.n_episodes == 3 and ds.n_samples == summary["samples"] > 500
-    assert sorted(ds.keys()) == ["cameras", "command", "speed", "target"]
+    assert sorted(ds.keys()) == ["cameras", "command", "privileged", "speed", "target"]
     obs, actions = ds.get(np.arange(10))
+    # the privileged state of an expert drive: near the lane centre, roughly along it, and the first
+    # episode's distance to the turn's junction falling from its start as the car drives to it
+    privileged = ds.get(np.arange(ds.episode_length[0]))[0]["privileged"]
+    assert np.abs(privileged[:, 0]).max() < 1.0 and np.abs(privileged[:, 1]).max() < 0.5
+    to_junction = privileged[:, 2]
+    assert to_junction[0] > 30 and np.any(to_junction == 0)
+    first = int(np.argmax(to_junction == 0))
+    assert np.all(np.diff(to_junction[:first]) <= 0)
     assert obs["cameras"].dtype == np.uint8 and obs["cameras"].shape == (10, 3, 36, 64, 3)
     assert actions.shape == (10, 2) and np.all(np.abs(actions[:, 0]) <= 1)
     with h5py.File(path) as f:

@@ -35,6 +35,24 @@ def test_specs_match_observations(name):
     assert ts.observation["command"].sum() == 1.0
 
 
+@pytest.mark.parametrize("name", ["short_route", "random_route_traffic"])
+def test_the_privileged_state_is_observed_when_asked_and_follows_the_car(name):
+    env = mjdrive.tasks.load(name, seed=0, cameras=False, privileged=True)
+    spec = env.observation_spec()
+    assert spec["privileged"].shape == (3,) and "privileged" not in mjdrive.tasks.load(name, seed=0, cameras=False)\
+        .observation_spec()
+    ts = env.reset()
+    start = ts.observation["privileged"].copy()
+    assert abs(start[0]) < 0.1 and abs(start[1]) < 0.05  # an episode starts on the route, along it
+    for _ in range(20):  # steer left: the car drifts left of the route (positive offset) and turns from it
+        spec["privileged"].validate(ts.observation["privileged"])
+        ts = env.step(np.array([0.6, 0.6]))
+        if ts.last():
+            break
+    offset, heading_error, to_junction = ts.observation["privileged"]
+    assert offset > 0.2 and heading_error > 0.05 and to_junction >= 0
+
+
 @pytest.mark.parametrize("name", TASK_NAMES)
 def test_same_seed_same_actions_same_observations(name):
     actions = np.random.default_rng(1).uniform([-0.3, 0.2], [0.3, 0.8], (25, 2))
