@@ -6,6 +6,10 @@
     minibatch] -> new weights -> actors.
     Every `eval_every` updates: one deterministic episode (and one stochastic, with
     `eval_stochastic`) from the route start on a separate evaluator process -> log.jsonl, curve.png, train.rrd, best.pt.
+    With `overlap`, the next rollout is collected in a thread while this one's update runs, by the
+    policy as it was before the update (one update of lag); last.pt then holds where that rollout
+    started and those weights, and a resumed run collects it again. Torch's threads: one for the
+    policy's inference, every core for the update (agents/threads.py).
 
 The learner owns all randomness under one seed: torch (weights, action sampling, the gradient
 penalty's mixes, the critic's dropout masks from torch's global generator, which checkpoints carry
@@ -30,7 +34,8 @@ log.jsonl, one JSON object per update:
     (the critic's reward on the rollout before normalisation; for PPO the task's), reward_mean (the
     reward PPO saw, after normalisation), start_hist (training episodes that ended in this rollout by
     where they started: counts in 10 equal bins of the route, its start in the first), interactions_per_s (this update, the
-    whole loop) and its split: env_s, inference_s, update_s, eval_s, other_s (seconds), collect_wait_s (the
+    whole loop) and its split: env_s, inference_s (of which policy_s in the policy's own sampling steps),
+    update_s, eval_s, other_s (seconds), collect_wait_s (the
     loop's wait for its rollout: env and inference, or with --overlap what was left of collecting it beside the
     update before, whose env_s and inference_s it then reports);
     actor_restarts: the actors restarted during this update (Ray backend), each {actor, update,
@@ -524,7 +529,8 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                          "alpha": alpha, **policy_std(policy),
                          "reward_mean": float(rewards.mean()), **entry,
                          "start_hist": start_histogram(rollout.episodes),
-                         "env_s": rollout.env_time, "inference_s": rollout.inference_time, "update_s": t2 - t1,
+                         "env_s": rollout.env_time, "inference_s": rollout.inference_time,
+                         "policy_s": rollout.policy_time, "update_s": t2 - t1,
                          "eval_s": t3 - t2}
                 if evaluation and evaluation["paper_score"] > best:
                     best = evaluation["paper_score"]

@@ -141,8 +141,8 @@ class PPOConfig:
     actor_gpus: float = 0.0
     """GPU share each Ray actor reserves to render its cameras on (EGL on the GPU); 0: render on the CPU."""
     threads: int = 0
-    """Torch threads of the learner's update (critic and PPO steps); 0: every core this process may run on, less
-    one per actor stepping beside it with --overlap (agents/threads.py, measured in docs/learner_speed.md)."""
+    """Torch threads of the learner's update (critic and PPO steps); 0: every core this process may run on
+    (agents/threads.py, measured in docs/learner_speed.md)."""
     inference_threads: int = 0
     """Torch threads of the policy's forward passes while the actors collect; 0: one (more only spin against
     the actors on a small machine: docs/learner_speed.md)."""

@@ -32,9 +32,10 @@ class Rollout:
     last_values: np.ndarray  # (N,) V of the observation after the last step
     episodes: list  # summaries of the episodes that ended in this rollout
     env_time: float = 0.0  # seconds spent waiting on the actors
-    inference_time: float = 0.0  # seconds in the policy's forward passes
+    inference_time: float = 0.0  # seconds of the learner's share of the steps: its forward passes and bookkeeping
     restarts: list = dataclasses.field(default_factory=list)  # records of actors restarted meanwhile
     recollected: list = dataclasses.field(default_factory=list)  # their columns, collected again
+    policy_time: float = 0.0  # of inference_time, the policy's own steps (forward, sampling, log-probs)
 
     @property
     def n_steps(self) -> int:
@@ -50,7 +51,7 @@ def stack_obs(observations: list[dict]) -> dict:
 
 
 @torch.no_grad()
-def _policy_step(policy, obs: dict, device, generator):
+def policy_step(policy, obs: dict, device, generator):
     o = to_tensors(obs, device)
     mean, value = policy(o)
     action = mean + policy.log_std.exp() * torch.randn(mean.shape, generator=generator).to(device)
@@ -85,7 +86,7 @@ def collect(actors, policy, obs: list[dict], n_steps: int, generator: torch.Gene
     last_values = np.zeros(n, dtype=np.float32)
     episodes = [[] for _ in range(n)]  # per actor, so that a re-collected column drops its own
     end_obs, restarts, recollected = list(obs), [], []
-    timing = {"env": 0.0, "inference": 0.0}
+    timing = {"env": 0.0, "inference": 0.0, "policy": 0.0}
     policy.eval()
 
     def segment(columns: list[int], start: list[dict]) -> dict:
@@ -96,12 +97,13 @@ def collect(actors, policy, obs: list[dict], n_steps: int, generator: torch.Gene
             for k, v in current.items():
                 buf[k][t, live] = v
             t0 = time.perf_counter()
-            a, lp, v = _policy_step(policy, current, device, generator)
+            a, lp, v = policy_step(policy, current, device, generator)
             t1 = time.perf_counter()
             results = actors.step(a, which=live)
             t2 = time.perf_counter()
             timing["env"] += t2 - t1
             actions[t, live], log_probs[t, live], values[t, live] = a, lp, v
+            timing["policy"] += t1 - t0
             truncated, kept = [], []
             for i, r in zip(live, results):
                 if r.restarted is not None:  # its half segment goes: it starts again from r.observation
@@ -141,7 +143,7 @@ def collect(actors, policy, obs: list[dict], n_steps: int, generator: torch.Gene
         redo = segment(columns, [redo[i] for i in columns])
     ordered = sorted((e for per_actor in episodes for e in per_actor), key=lambda e: (e["step"], e["actor"]))
     return Rollout(buf, actions, log_probs, values, rewards, dones, trunc_values, last_values, ordered,
-                   timing["env"], timing["inference"], restarts, recollected), end_obs
+                   timing["env"], timing["inference"], restarts, recollected, timing["policy"]), end_obs
 
 
 def gae(rewards, values, dones, trunc_values, last_values, gamma: float, lam: float):

@@ -7,8 +7,9 @@ next rollout beside the update). So the two phases want different thread counts:
 - collection: the policy's forward pass over N small observations. One thread (measured in
   docs/learner_speed.md: on 2 cores a second thread made it slower with the actors running, as
   torch's idle OpenMP workers spin on the cores the actors step on);
-- the update: every core this process may run on, the actors being idle then (fewer with
-  --overlap, where the actors step beside it).
+- the update: every core this process may run on. The actors are idle then, or with --overlap
+  step beside it; there too every core won (measured: 111 against 97 interactions/s with one
+  thread fewer, state critic, 2 actors on 2 cores), the OS sharing the cores between them.
 
 `--threads` and `--inference-threads` override both; 0 means the rule above.
 """
@@ -30,14 +31,8 @@ def available_cores() -> int:
 
 
 def update_threads(config) -> int:
-    """Torch threads for the critic's and PPO's steps: --threads, else every core, less one per
-    actor stepping beside the update with --overlap (at least one)."""
-    if config.threads:
-        return config.threads
-    cores = available_cores()
-    if config.overlap:
-        return max(1, cores - min(config.actors, cores - 1))
-    return cores
+    """Torch threads for the critic's and PPO's steps: --threads, else every core."""
+    return config.threads or available_cores()
 
 
 def inference_threads(config) -> int:

@@ -3,8 +3,9 @@
 For each actor count N (and the chosen preset and algorithm), on the same machine:
   env        bare lock-step env steps of N actor processes replaying a rollout's actions (no policy
              in the loop): aggregate steps/s
-  inference  one batched policy forward pass over N observations: ms (and one of a single
-             observation, what each actor would pay if it ran the policy itself)
+  inference  one batched policy step over N observations (to tensors, forward, sampling, log-prob,
+             as the loop runs it): ms (and a forward pass of a single observation, what each actor
+             would pay if it ran the policy itself)
   update     the learner's update on one stored rollout of T steps (critic steps, critic rewards,
              GAE, PPO epochs, BC term): s
   loop       `mjdrive train` itself for a few updates (evaluation off): interactions/s, and the
@@ -40,7 +41,7 @@ from mjdrive.agents.learner import (ExpertData, actor_specs, camera_dict, critic
                                     make_policy, ppo_update, train)
 from mjdrive.agents.networks import to_tensors
 from mjdrive.agents.ppo import PPOConfig
-from mjdrive.agents.rollout import collect, gae, stack_obs
+from mjdrive.agents.rollout import collect, gae, policy_step, stack_obs
 from mjdrive.agents.threads import inference_threads, torch_threads, update_threads
 
 CONFIGS = {"ppo": PPOConfig, "gail": GAILConfig, "bcgail": BCGAILConfig}
@@ -68,12 +69,13 @@ def measure(cls, n: int, args, critic_input: str | None) -> dict:
         for t in range(steps):
             actors.step(rollout.actions[t])
         env_step = (time.perf_counter() - t0) / steps
-        batch = to_tensors(stack_obs(obs))
+        batch = stack_obs(obs)
         with torch.no_grad():
-            policy(batch)
+            sampler = torch.Generator().manual_seed(1)
+            policy_step(policy, batch, "cpu", sampler)
             t0 = time.perf_counter()
-            for _ in range(20):
-                policy(batch)
+            for _ in range(20):  # what the loop's policy step does: to tensors, forward, sample, log-prob
+                policy_step(policy, batch, "cpu", sampler)
             inference = (time.perf_counter() - t0) / 20
             single = to_tensors(obs[0])
             t0 = time.perf_counter()
@@ -109,8 +111,9 @@ def measure(cls, n: int, args, critic_input: str | None) -> dict:
         key = "overlap_" if overlap else ""
         row.update({f"{key}loop_interactions_per_s": config.timesteps_per_update / loop["s"],
                     f"{key}loop_split_s": loop["split"], f"{key}ratio_loop_to_parts": loop["s"] / parts_s,
-                    f"{key}loop_inference_ms": 1e3 * loop["split"]["inference_s"] / steps})
-    row["inference_in_loop_vs_alone"] = row["loop_inference_ms"] / row["inference_ms"]
+                    f"{key}loop_inference_ms": 1e3 * loop["split"]["inference_s"] / steps,
+                    f"{key}loop_policy_ms": 1e3 * loop["split"]["policy_s"] / steps})
+    row["inference_in_loop_vs_alone"] = row["loop_policy_ms"] / row["inference_ms"]
     return row
 
 
@@ -129,7 +132,7 @@ def run_loop(cls, config, args, extra: dict, overlap: bool) -> dict:
     log = log[1:] if len(log) > 1 else log
     return {"s": float(np.mean([config.timesteps_per_update / e["interactions_per_s"] for e in log])),
             "split": {k: float(np.mean([e[k] for e in log]))
-                      for k in ("env_s", "inference_s", "update_s", "other_s", "collect_wait_s")}}
+                      for k in ("env_s", "inference_s", "policy_s", "update_s", "other_s", "collect_wait_s")}}
 
 
 def main():
@@ -155,8 +158,8 @@ def main():
             s = r["loop_split_s"]
             print(f"{n:3d} actors{'' if critic_input is None else ', ' + critic_input + ' critic'} | "
                   f"env {r['env_steps_per_s']:7.1f} steps/s | inference {r['inference_ms']:6.2f} ms "
-                  f"(batch of 1: {r['inference_one_ms']:.2f} ms; in the loop {r['loop_inference_ms']:.2f} ms, "
-                  f"{r['inference_in_loop_vs_alone']:.2f}x) | update {r['update_s']:6.1f} s "
+                  f"(batch of 1: {r['inference_one_ms']:.2f} ms; in the loop {r['loop_policy_ms']:.2f} ms, "
+                  f"{r['inference_in_loop_vs_alone']:.2f}x, {r['loop_inference_ms']:.2f} ms with its bookkeeping) | update {r['update_s']:6.1f} s "
                   f"(critic {r['critic_s']:.1f} s) | loop {r['loop_interactions_per_s']:6.1f} interactions/s "
                   f"(env {s['env_s']:.1f} s, inference {s['inference_s']:.1f} s, update {s['update_s']:.1f} s, "
                   f"other {s['other_s']:.2f} s) | loop/parts {r['ratio_loop_to_parts']:.3f}", flush=True)

@@ -40,6 +40,11 @@ ROWS = {
     "gail_sb3_bounded": ("gail", ["--learn-log-std", "--log-std", "-1", "-1", "--log-std-max", "-1", "--lr", "3e-4",
                                   "--epochs", "10", "--minibatch-size", "64", "--clip", "0.2", "--value-head",
                                   "separate"]),
+    # the same with the privileged state critic (--critic-input state): for the fast preset, whose camera
+    # critic costs ~119 s an update at the authors' schedule here (docs/learner_speed.md)
+    "gail_sb3_bounded_privileged": ("gail", ["--learn-log-std", "--log-std", "-1", "-1", "--log-std-max", "-1",
+                                             "--lr", "3e-4", "--epochs", "10", "--minibatch-size", "64", "--clip",
+                                             "0.2", "--value-head", "separate", "--critic-input", "state"]),
     # BC-GAIL with its std learned from the paper's (-2, -3.2), bounded at -2: BC's likelihood may narrow it
     "bcgail_learned_std": ("bcgail", ["--learn-log-std", "--log-std-max", "-2"]),
     "gail_sb3_fixed": ("gail", ["--log-std", "-2", "-2", "--lr", "3e-4", "--epochs", "10", "--minibatch-size", "64",

@@ -139,8 +139,7 @@ def test_thread_rules_follow_the_cores_and_the_flags():
     cores = available_cores()
     config = PPOConfig()
     assert update_threads(config) == cores and inference_threads(config) == 1
-    overlapped = dataclasses.replace(config, overlap=True, actors=2)
-    assert update_threads(overlapped) == max(1, cores - min(2, cores - 1))
+    assert update_threads(dataclasses.replace(config, overlap=True, actors=2)) == cores  # measured best
     assert update_threads(dataclasses.replace(config, threads=3)) == 3
     assert inference_threads(dataclasses.replace(config, inference_threads=2)) == 2
     with pytest.raises(UsageError, match="threads must be >= 0"):
