@@ -107,7 +107,7 @@ def test_gail_from_scratch_critic_learns_to_tell_the_expert_from_the_policy(tmp_
 
 # first 80 / 80 of the deterministic evaluation, seeds 0, 1, 2 (docs/reproduction/ablation.md)
 STATE_BCGAIL_FIRST = (100_800, 115_200, 120_000)
-STATE_PPO_FIRST = (69_600, 110_400, None)
+STATE_PPO_FIRST = (69_600, 110_400, 45_600)  # seed 2 on the AMD EPYC, seeds 0 and 1 on the Xeon
 STATE_BCGAIL_BUDGET = 110_400
 STATE_PPO_BUDGET = 72_000
 BCGAIL_BUDGET = 24_000
