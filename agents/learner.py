@@ -333,10 +333,12 @@ def evaluation_episode(evaluator: Actors, policy, device, generator=None) -> dic
         obs = [r.observation]
 
 
-def behaviour_policy(policy: PolicyNetwork, weights: dict) -> PolicyNetwork:
-    """A frozen copy of `policy` with `weights` (the policy of an update before, which --overlap collects with)."""
+def behaviour_policy(policy: PolicyNetwork, weights: dict | None = None) -> PolicyNetwork:
+    """A frozen copy of `policy`, with `weights` where given (the policy of an update before, which
+    --overlap collects with)."""
     frozen = copy.deepcopy(policy)
-    frozen.load_state_dict(weights)
+    if weights is not None:
+        frozen.load_state_dict(weights)
     return frozen.eval().requires_grad_(False)
 
 
@@ -486,9 +488,10 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                     # holds where it starts, so a resume collects it again exactly (this one is not stored)
                     actor_states, sampling_state = actors.get_state(), generator.get_state()
                     restarts = actors.pop_restarts()  # before the next rollout starts using the actors
-                    next_behaviour = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+                    behaviour = behaviour_policy(policy)  # its weights stay as they are: last.pt stores them
+                    next_behaviour = behaviour.state_dict()
                     if interactions + rollout.n_steps < config.interactions:
-                        pending = background.submit(gather, behaviour_policy(policy, next_behaviour), obs)
+                        pending = background.submit(gather, behaviour, obs)
                 t1 = time.perf_counter()
                 entry = {}
                 if gail:  # the critic learns first; its rewards then drive PPO

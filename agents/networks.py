@@ -38,6 +38,9 @@ N_MEASUREMENTS = 9
 # heading error in rad, distance to the next junction as log(1 + d / 10 m)
 LATERAL_SCALE = 2.0  # metres: a lane is 3.5 m wide, lane invasion starts near 1 m off its centre
 N_PRIVILEGED = 3
+# the observation keys the networks read (a state-only task has no cameras; only a privileged critic's
+# tasks produce the privileged state)
+OBS_KEYS = ("cameras", "speed", "target", "command", "privileged")
 
 
 def encode_target(target: torch.Tensor, encoding: str) -> torch.Tensor:
@@ -115,7 +118,8 @@ class Encoder(nn.Module):
         parts = [obs["speed"] / SPEED_SCALE, encode_target(obs["target"].float(), self.target_encoding), obs["command"]]
         if self.privileged:
             p = obs["privileged"].float()
-            parts.append(torch.stack([p[:, 0] / LATERAL_SCALE, p[:, 1], torch.log1p(p[:, 2].clamp_min(0) / 10.0)], -1))
+            to_junction = torch.log1p(p[:, 2].clamp_min(0) / TARGET_LOG_SCALE)  # as the target's distance
+            parts.append(torch.stack([p[:, 0] / LATERAL_SCALE, p[:, 1], to_junction], -1))
         return torch.cat(parts, dim=-1)
 
     def normalise(self, obs) -> tuple[torch.Tensor | None, torch.Tensor]:
@@ -246,8 +250,8 @@ def to_tensors(obs: dict, device="cpu") -> dict:
     import numpy as np
 
     out = {}
-    for k in ("cameras", "speed", "target", "command", "privileged"):
-        if k not in obs:  # state-only observations have no cameras, most none of the privileged state
+    for k in OBS_KEYS:
+        if k not in obs:
             continue
         v = np.asarray(obs[k])
         if k == "cameras" and v.ndim == 4 or k != "cameras" and v.ndim == 1:

@@ -15,9 +15,7 @@ import time
 import numpy as np
 import torch
 
-from mjdrive.agents.networks import to_tensors
-
-OBS_KEYS = ("cameras", "speed", "target", "command", "privileged")  # privileged: for a state critic
+from mjdrive.agents.networks import OBS_KEYS, to_tensors
 
 
 @dataclasses.dataclass

@@ -173,9 +173,9 @@ class TaskHandler:
             return ("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}", _position(self.env))
 
 
-def _serve(conn, spec: ActorSpec, env_vars: dict):
-    """The actor process: build the task, then answer commands until told to close."""
-    os.environ.update(env_vars)
+def _serve(conn, spec: ActorSpec):
+    """The actor process: build the task, then answer commands until told to close. Its environment
+    (worker_env) was set when the process was spawned."""
     handler = TaskHandler(spec)
     conn.send(("ready", os.getpid()))
     while True:
@@ -253,7 +253,7 @@ class Actors(ActorGroup):
         try:
             for i, spec in enumerate(self.specs):
                 parent, child = ctx.Pipe()
-                p = ctx.Process(target=_serve, args=(child, spec, env), name=f"mjdrive-actor-{i}", daemon=True)
+                p = ctx.Process(target=_serve, args=(child, spec), name=f"mjdrive-actor-{i}", daemon=True)
                 with _environment(env):  # a spawned process starts with this process's environment
                     p.start()
                 child.close()
