@@ -66,7 +66,7 @@ from mjdrive.agents.device import resolve_device
 from mjdrive.agents.critic import Critic
 from mjdrive.agents.gail import GAILConfig, critic_epochs_at
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
-from mjdrive.agents.ppo import LOG_STD_UNBOUNDED, PPOConfig, normalise_advantages, ppo_loss
+from mjdrive.agents.ppo import LOG_STD_UNBOUNDED, PPOConfig, log_std_bound, lr_at, normalise_advantages, ppo_loss
 from mjdrive.agents.rollout import ReturnNormaliser, collect, gae, stack_obs
 from mjdrive.agents.threads import inference_threads, torch_threads, update_threads
 from mjdrive.utils.errors import MjdriveError, UsageError
@@ -80,7 +80,7 @@ RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_
                      "threads", "inference_threads")  # where it runs (float sums may differ in their last bits)
 # settings added after checkpoints were written, with the value under which those trained
 ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED, "critic_input": "cameras", "threads": 0, "inference_threads": 0,
-               "overlap": False}
+               "overlap": False, "log_std_anneal": 0, "log_std_max_final": LOG_STD_UNBOUNDED, "lr_anneal": 0}
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
@@ -219,9 +219,12 @@ def init_policy(policy: PolicyNetwork, state: dict) -> list[str]:
 
 
 # -- one PPO update ------------------------------------------------------------------------------
-def ppo_update(policy, optimizer, rollout, advantages, returns, config, rng, expert=None, alpha=0.0) -> dict:
+def ppo_update(policy, optimizer, rollout, advantages, returns, config, rng, expert=None, alpha=0.0,
+               bound: float | None = None) -> dict:
     """`epochs` passes over the rollout in minibatches; with `expert`, each minibatch's policy
-    loss is alpha * BC + (1 - alpha) * clipped surrogate (BC-GAIL)."""
+    loss is alpha * BC + (1 - alpha) * clipped surrogate (BC-GAIL). A learned log-std is projected
+    onto (-inf, bound] after every step (default: --log-std-max)."""
+    bound = config.log_std_max if bound is None else bound
     n = rollout.n_steps
     flat = lambda a: a.reshape(n)  # noqa: E731
     per_rollout = config.advantage_norm == "rollout"
@@ -256,7 +259,7 @@ def ppo_update(policy, optimizer, rollout, advantages, returns, config, rng, exp
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), config.max_grad_norm)
             optimizer.step()
-            policy.bound_log_std(config.log_std_max)
+            policy.bound_log_std(bound)
             stats["policy_loss"].append(surrogate.item())
             stats["value_loss"].append(value_loss.item())
     return {k: (float(np.mean(v)) if v else None) for k, v in stats.items()}
@@ -506,8 +509,12 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                 advantages, returns = gae(rewards, rollout.values, rollout.dones, rollout.trunc_values,
                                           rollout.last_values, config.gamma, config.gae_lambda)
                 alpha = alpha_at(config, updates) if bcgail else None
+                lr, bound = lr_at(config, interactions), log_std_bound(config, interactions + rollout.n_steps)
+                for group in optimizer.param_groups:
+                    group["lr"] = lr
+                entry.update(lr=lr, log_std_bound=bound)
                 entry.update(ppo_update(policy, optimizer, rollout, advantages, returns, config, rng,
-                                        expert if bcgail else None, alpha or 0.0))
+                                        expert if bcgail else None, alpha or 0.0, bound))
                 updates += 1
                 interactions += rollout.n_steps
                 t2 = time.perf_counter()

@@ -102,6 +102,17 @@ class PPOConfig:
     """Upper bound of a learned log-std, both actions (projected after every step: the std may shrink but
     not grow past e^bound); 2 (std 7.4, 3.7 times the action range): no bound, the first version. Measured
     in docs/reproduction/ablation.md: GAIL's std learned from -1 grew to 0.46 while it lost 80 / 80."""
+    log_std_anneal: int = 0
+    """Interactions over which the log-std bound moves linearly from --log-std-max to --log-std-max-final,
+    then stays there; 0: it stays at --log-std-max. Beyond the paper (measured here: GAIL with the std
+    bounded at e^-1 reached 80 / 80 on 3 of 3 seeds and kept it on 1; with a fixed e^-2 it kept it on the
+    one seed of 3 that reached it): a wide std early to find the route, a narrow one late to keep it."""
+    log_std_max_final: float = LOG_STD_UNBOUNDED
+    """The log-std bound at the end of --log-std-anneal (at most --log-std-max)."""
+    lr_anneal: int = 0
+    """Interactions over which the policy's learning rate falls linearly from --lr to 0 (CleanRL's
+    anneal_lr, over its whole run: set it to --interactions); 0: constant, the paper. After them the
+    policy no longer changes."""
     value_head: str = "separate"
     """separate: the value has its own hidden layer (PPO alone, as SB3's MLP policy); shared: one hidden layer
     with a linear value head (the paper's network, GAIL and BC-GAIL)."""
@@ -203,6 +214,13 @@ class PPOConfig:
             raise UsageError(f"log_std must be two finite numbers (steer, throttle), got {self.log_std!r}")
         if not math.isfinite(self.log_std_max):
             raise UsageError(f"log_std_max must be a finite number, got {self.log_std_max}")
+        for name in ("log_std_anneal", "lr_anneal"):
+            if getattr(self, name) < 0:
+                raise UsageError(f"{name} must be >= 0 interactions (0: no schedule), got {getattr(self, name)}")
+        if self.log_std_anneal and not (math.isfinite(self.log_std_max_final)
+                                        and self.log_std_max_final <= self.log_std_max):
+            raise UsageError(f"log_std_max_final ({self.log_std_max_final}) must be a finite number at most "
+                             f"log_std_max ({self.log_std_max}): the annealed bound narrows the std")
         if len(self.adam_betas) != 2 or not all(0 <= float(b) < 1 for b in self.adam_betas):
             raise UsageError(f"adam_betas must be two numbers in [0, 1), got {self.adam_betas!r}")
         if self.eval_protocol not in EVAL_PROTOCOLS:
@@ -211,6 +229,21 @@ class PPOConfig:
     @property
     def camera_size(self):
         return PRESETS[self.preset]
+
+
+def log_std_bound(config: PPOConfig, interactions: int) -> float:
+    """The learned log-std's upper bound once `interactions` steps are trained on."""
+    if not config.log_std_anneal:
+        return config.log_std_max
+    done = min(1.0, interactions / config.log_std_anneal)
+    return config.log_std_max + done * (config.log_std_max_final - config.log_std_max)
+
+
+def lr_at(config: PPOConfig, interactions: int) -> float:
+    """The policy's learning rate for the update that starts after `interactions` steps."""
+    if not config.lr_anneal:
+        return config.lr
+    return config.lr * max(0.0, 1.0 - interactions / config.lr_anneal)
 
 
 def normalise_advantages(advantages):

@@ -45,6 +45,16 @@ ROWS = {
     "gail_sb3_bounded_privileged": ("gail", ["--learn-log-std", "--log-std", "-1", "-1", "--log-std-max", "-1",
                                              "--lr", "3e-4", "--epochs", "10", "--minibatch-size", "64", "--clip",
                                              "0.2", "--value-head", "separate", "--critic-input", "state"]),
+    # the bounded row with the bound annealed from e^-1 to e^-2 over 100,000 interactions (wide to reach,
+    # narrow to keep: the fixed e^-2 row kept 80 / 80 where it got there, the e^-1 bound on 1 of 3 seeds)
+    "gail_sb3_std_anneal": ("gail", ["--learn-log-std", "--log-std", "-1", "-1", "--log-std-max", "-1",
+                                     "--log-std-anneal", "100000", "--log-std-max-final", "-2", "--lr", "3e-4",
+                                     "--epochs", "10", "--minibatch-size", "64", "--clip", "0.2", "--value-head",
+                                     "separate"]),
+    # the bounded row with its lr annealed linearly to 0 over the 151,200 interactions (CleanRL's anneal_lr)
+    "gail_sb3_lr_anneal": ("gail", ["--learn-log-std", "--log-std", "-1", "-1", "--log-std-max", "-1",
+                                    "--lr-anneal", "151200", "--lr", "3e-4", "--epochs", "10", "--minibatch-size",
+                                    "64", "--clip", "0.2", "--value-head", "separate"]),
     # BC-GAIL with its std learned from the paper's (-2, -3.2), bounded at -2: BC's likelihood may narrow it
     "bcgail_learned_std": ("bcgail", ["--learn-log-std", "--log-std-max", "-2"]),
     "gail_sb3_fixed": ("gail", ["--log-std", "-2", "-2", "--lr", "3e-4", "--epochs", "10", "--minibatch-size", "64",

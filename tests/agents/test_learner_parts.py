@@ -1,5 +1,6 @@
 """The learners' parts against closed forms and hand-computed values."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -211,3 +212,49 @@ def test_a_checkpoint_from_before_the_log_std_bound_resumes_unbounded_only():
     with pytest.raises(UsageError, match="log_std_max"):
         _check_resume({"config": old, "dataset_fingerprint": "f"},
                       GAILConfig(out="r", dataset="d.h5", log_std_max=-1.0).resolved(), "f")
+
+
+def test_the_annealed_log_std_bound_narrows_linearly_then_stays():
+    from mjdrive.agents.ppo import log_std_bound
+
+    config = PPOConfig(log_std=(-1.0, -1.0), log_std_max=-1.0, log_std_anneal=100_000,
+                       log_std_max_final=-2.0).resolved()
+    assert [log_std_bound(config, i) for i in (0, 50_000, 100_000, 400_000)] == [-1.0, -1.5, -2.0, -2.0]
+    assert log_std_bound(dataclasses.replace(config, log_std_anneal=0), 50_000) == -1.0  # no schedule: the bound
+    with pytest.raises(UsageError, match="log_std_max_final"):  # a bound that would widen the std
+        PPOConfig(log_std_max=-1.0, log_std_anneal=10, log_std_max_final=0.0).resolved()
+    with pytest.raises(UsageError, match="log_std_anneal"):
+        PPOConfig(log_std_anneal=-1).resolved()
+
+
+def test_an_update_projects_the_learned_std_onto_the_bound_it_is_given():
+    from mjdrive.agents.learner import make_policy, ppo_update
+    from mjdrive.agents.rollout import Rollout
+
+    config = PPOConfig(log_std=(-1.0, -1.0), log_std_max=-1.0, epochs=1, minibatch_size=4, preset="state",
+                       value_head="separate").resolved()
+
+    def widened(**bound):
+        policy = make_policy(config, None, None)
+        optimizer = torch.optim.Adam(policy.parameters(), lr=1.0)  # huge steps: the bound must catch them
+        ppo_update(policy, optimizer, rollout, adv, adv, config, np.random.default_rng(0), **bound)
+        return policy.log_std.tolist()
+
+    rng = np.random.default_rng(0)
+    obs = {"speed": rng.random((8, 1, 1), np.float32), "target": rng.random((8, 1, 2), np.float32),
+           "command": np.eye(6, dtype=np.float32)[rng.integers(0, 6, (8, 1))]}
+    zeros = np.zeros((8, 1), np.float32)
+    # actions ~2.7 stds from the start's mean with positive advantages: the surrogate widens the std
+    actions = np.broadcast_to(np.float32([1.0, 1.5]), (8, 1, 2)).copy()
+    rollout = Rollout(obs, actions, zeros - 7.2, zeros, zeros, zeros.astype(bool), zeros, np.zeros(1, np.float32), [])
+    adv = np.ones((8, 1), np.float32)
+    assert widened(bound=-1.7) == pytest.approx([-1.7, -1.7])
+    assert widened() == pytest.approx([-1.0, -1.0])  # the config's --log-std-max
+
+
+def test_the_annealed_learning_rate_falls_to_zero_at_its_horizon():
+    from mjdrive.agents.ppo import lr_at
+
+    config = PPOConfig(lr=3e-4, lr_anneal=150_000).resolved()
+    assert [lr_at(config, i) for i in (0, 75_000, 150_000, 200_000)] == pytest.approx([3e-4, 1.5e-4, 0.0, 0.0])
+    assert lr_at(PPOConfig(lr=3e-4).resolved(), 10**9) == 3e-4
