@@ -125,3 +125,25 @@ def test_the_full_model_option_steps_the_town_for_tools_that_draw_physics_model(
     bare = Physics.render(full.physics, 120, 160, camera_id="chase")  # what dm_control.viewer draws
     assert np.array_equal(picture, bare)
     assert np.array_equal(picture, light.physics.render(120, 160, camera_id="chase"))
+
+
+def test_the_ground_collides_as_a_plane_and_is_drawn_as_a_box():
+    import mujoco
+
+    env = mjdrive.tasks.load("short_route", seed=0, cameras=False, full_model=True)
+    model = env.physics.model.ptr
+    ground, drawn = model.geom("ground"), model.geom("ground_visual")
+    assert ground.type[0] == mujoco.mjtGeom.mjGEOM_PLANE and ground.contype[0] and ground.group[0] == 3  # not drawn
+    assert drawn.type[0] == mujoco.mjtGeom.mjGEOM_BOX and not drawn.contype[0] and not drawn.conaffinity[0]
+    assert drawn.pos[2] + drawn.size[2] == pytest.approx(ground.pos[2]) == 0.0  # the box's top is the plane
+    light = mjdrive.tasks.load("short_route", seed=0, cameras=False).physics.model.ptr
+    assert light.geom("ground").type[0] == mujoco.mjtGeom.mjGEOM_PLANE
+    with pytest.raises(KeyError):
+        light.geom("ground_visual")  # the stepped model has no visual geoms
+    env.reset()
+    for _ in range(10):
+        env.step(np.array([0.0, 0.0]))
+    wheels = [g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_ELLIPSOID]
+    data = env.physics.data.ptr
+    on_ground = {g for c in data.contact[:data.ncon] for g in (c.geom1, c.geom2) if ground.id in (c.geom1, c.geom2)}
+    assert set(wheels) <= on_ground  # all four wheels stand on it

@@ -233,11 +233,16 @@ def build_town_mjcf(net: RoadNetwork, visuals: bool = True) -> TownMJCF:
         f'<geom name="{name}_visual" type="mesh" mesh="{name}" material="{mat}" {VISUAL_ONLY} group="1"/>'
         for name, _, _, mat in meshes + [("sky", sky, False, "sky")]
     ]
+    # The ground is drawn as a thin box (a drawn plane costs the rasteriser ~3.5 ms a frame) and
+    # collides as a plane at the box's top face: MuJoCo Warp drops contacts between the ellipsoid
+    # wheels and a 2 km box (docs/warp.md), and a plane is the exact contact either way.
     world.insert(len(world) - 1,
-                 f'<geom name="ground" type="box" pos="{cx:.3f} {cy:.3f} -0.05" size="{gx:.3f} {gy:.3f} 0.05" '
-                 f'material="ground" contype="1" conaffinity="2" group="0"/>')
+                 f'<geom name="ground_visual" type="box" pos="{cx:.3f} {cy:.3f} -0.05" '
+                 f'size="{gx:.3f} {gy:.3f} 0.05" material="ground" {VISUAL_ONLY} group="0"/>')
+    world.append(f'<geom name="ground" type="plane" pos="{cx:.3f} {cy:.3f} 0" size="{gx:.3f} {gy:.3f} 1" '
+                 f'{STATIC_COLLISION}/>')
     world += collision
     if not visuals:
-        world = [g.replace(' material="ground"', "") for g in world if "_visual" not in g]
+        world = [g for g in world if "_visual" not in g]
         assets = []
     return TownMJCF(assets="\n    ".join(assets), worldbody="\n    ".join(world), buildings=buildings)
