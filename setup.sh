@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Sets up mjdrive in ./.venv on a fresh machine: Python venv, the CPU PyTorch wheel where this
 # machine has it on disk (an unpinned torch would pull a CUDA build of several GB), then the
-# package in editable mode with its test extras and Ray. Safe to re-run: it only installs what is missing.
+# package in editable mode with its test extras, Ray and MuJoCo Warp. Safe to re-run: it only installs what is missing.
 set -euo pipefail
 cd "$(dirname "$0")"
 PY=${PYTHON:-python3}
@@ -18,7 +18,7 @@ if ! .venv/bin/python -c "import torch" 2>/dev/null; then
       || .venv/bin/python -m pip install -q "torch==2.13.0"
   fi
 fi
-.venv/bin/python -m pip install -q -e ".[dev,ray]"  # ray: the tests run real Ray (tests/actors/test_ray.py)
+.venv/bin/python -m pip install -q -e ".[dev,ray,warp]"  # the tests run real Ray and MuJoCo Warp (tests/actors, tests/sim)
 # OSMesa is the fallback renderer; EGL (Mesa llvmpipe) is used when present.
 if ! ldconfig -p 2>/dev/null | grep -q libEGL && ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then
   echo "setup: no EGL or OSMesa library found; installing libosmesa6" >&2
