@@ -10,6 +10,7 @@ array operations over worlds and no per-world Python loop:
     worlds.positions()                   (N, 3) car centres, metres: the GPS readings
     worlds.headings()                    (N,) yaw, radians counter-clockwise from east
     worlds.forward_speeds()              (N,) m/s along the car's axis
+    BatchedCameras(worlds, render_model, w, h).render()   (N, 3, h, w, 3) uint8: the three cameras
 
 The actuation is the MuJoCo backend's (`mjdrive.sim.car`): Ackermann wheel angles, throttle under
 the constant-power limit above BASE_SPEED, brake. Warp runs its kernels on the CPU when there is no
@@ -88,6 +89,7 @@ class BatchedWorlds:
         act = names.actuators
         self.nu = model.nu
         self.steer_ids, self.drive_ids, self.brake_ids = act.steer, act.drive, act.brake
+        self._graph = None  # on a GPU: (substeps, the captured CUDA graph of a control period's physics)
         with self.wp.ScopedDevice(self.device):
             self.m = self.mjw.put_model(model)
             # stable contact and constraint order and reductions: a world's steps do not depend on
@@ -148,13 +150,69 @@ class BatchedWorlds:
         return ctrl
 
     def step(self, actions, substeps: int = SUBSTEPS) -> None:
-        """One control period of every world: the actuators from `actions`, then `substeps` physics steps."""
+        """One control period of every world: the actuators from `actions`, then `substeps` physics steps.
+        On a GPU the substeps run as one captured CUDA graph (not measured here: no GPU was lent)."""
         ctrl = self.controls(actions)
         with self.wp.ScopedDevice(self.device):
             self.d.ctrl.assign(ctrl.astype(np.float32))
-            # as dm_control's (legacy) step, which the tasks take: step2 then step1, so positions
-            # and sensors describe the state after the substep (mj_step's are from before it)
-            for _ in range(substeps):
-                self.mjw.step2(self.m, self.d)
-                self.mjw.step1(self.m, self.d)
+            if not self.device.is_cuda:
+                self._substeps(substeps)
+                return
+            if self._graph is None or self._graph[0] != substeps:
+                with self.wp.ScopedCapture() as capture:
+                    self._substeps(substeps)
+                self._graph = (substeps, capture.graph)
+            self.wp.capture_launch(self._graph[1])
+
+    def _substeps(self, n: int) -> None:
+        # as dm_control's (legacy) step, which the tasks take: step2 then step1, so positions and
+        # sensors describe the state after the substep (mj_step's are from before it)
+        for _ in range(n):
+            self.mjw.step2(self.m, self.d)
+            self.mjw.step1(self.m, self.d)
+
+
+class BatchedCameras:
+    """The three frontal cameras of every world of a BatchedWorlds, through one warp render context
+    over the render model (the town's meshes and textures): `render()` gives (N, 3, H, W, 3) uint8,
+    as the tasks' observation "cameras" per world. Warp's ray tracer draws without fog and with
+    the model's own lights (no lighting variants); frames differ from the rasteriser's by ~10 / 255
+    on average (tests/sim/test_batched.py, docs/warp.md)."""
+
+    def __init__(self, worlds: BatchedWorlds, render_model, width: int, height: int):
+        import mujoco
+
+        from mjdrive.sim.sensors import CAMERA_NAMES
+
+        if render_model.nq != worlds.host_model.nq:
+            raise UsageError(f"the render model has {render_model.nq} position coordinates, the worlds' model "
+                             f"{worlds.host_model.nq}: pass the render model of the same task")
+        if width < 1 or height < 1:
+            raise UsageError(f"camera size must be positive, got {width}x{height}")
+        self.worlds, self.width, self.height = worlds, int(width), int(height)
+        wp, mjw = worlds.wp, worlds.mjw
+        with wp.ScopedDevice(worlds.device):
+            self.m = mjw.put_model(render_model)
+            self.d = mjw.put_data(render_model, mujoco.MjData(render_model), nworld=worlds.nworld)
+            # the rig's visibility: groups 0 and 1 (the town and the car), not the collision boxes
+            self.rc = mjw.create_render_context(
+                render_model, worlds.nworld, cam_res=(self.width, self.height), render_rgb=True, render_depth=False,
+                use_textures=True, use_shadows=False, enabled_geom_groups=[0, 1], cam_active=list(CAMERA_NAMES))
+            self._rgb = wp.zeros((worlds.nworld, self.height, self.width), dtype=wp.vec3f)
+        self.n_cameras = len(CAMERA_NAMES)
+
+    def render(self) -> np.ndarray:
+        """(N, 3, H, W, 3) uint8: the cameras of every world as the worlds stand now."""
+        wp, mjw = self.worlds.wp, self.worlds.mjw
+        out = np.empty((self.worlds.nworld, self.n_cameras, self.height, self.width, 3), dtype=np.uint8)
+        with wp.ScopedDevice(self.worlds.device):
+            wp.copy(self.d.qpos, self.worlds.d.qpos)
+            mjw.kinematics(self.m, self.d)
+            mjw.camlight(self.m, self.d)
+            mjw.refit_bvh(self.m, self.d, self.rc)
+            mjw.render(self.m, self.d, self.rc)
+            for k in range(self.n_cameras):
+                mjw.get_rgb(self.rc, k, self._rgb)
+                out[:, k] = np.clip(self._rgb.numpy() * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        return out
 

@@ -87,3 +87,24 @@ def test_worlds_are_independent_and_runs_repeat(expert_drive):
     np.testing.assert_allclose(after[1, :2], start[:2], atol=1e-4)
     with pytest.raises(UsageError, match="distinct indices"):
         worlds.place(np.tile(start, (2, 1)), worlds=[1, 1])
+
+
+def test_the_cameras_see_what_the_rasteriser_sees():
+    from mjdrive.sim.batched import BatchedCameras
+
+    env = mjdrive.tasks.load("short_route", seed=0, camera_size=(96, 54))
+    ts = env.reset()
+    w = env.task.world
+    start = np.array([*w.position[:2], w.heading, w.forward_speed])
+    for _ in range(20):
+        ts = env.step(np.array([0.05, 0.5]))
+    worlds = BatchedWorlds(env.physics.model.ptr, 2, device="cpu")
+    worlds.place(np.array([start, start + [0.0, 40.0, 0.0, 0.0]]))  # the second car 40 m up the road
+    for _ in range(20):
+        worlds.step(np.array([[0.05, 0.5], [0.05, 0.5]]))
+    frames = BatchedCameras(worlds, env.task.render_model, 96, 54).render()
+    assert frames.shape == (2, 3, 54, 96, 3) and frames.dtype == np.uint8
+    diff = np.abs(frames[0].astype(int) - ts.observation["cameras"].astype(int))
+    # measured: 9.6 / 255 on average, 0.3% of pixels off by more than 60 (no fog, no mipmaps on warp)
+    assert diff.mean() < 16 and (diff.max(-1) > 60).mean() < 0.02, (diff.mean(), (diff.max(-1) > 60).mean())
+    assert np.abs(frames[1].astype(int) - frames[0].astype(int)).mean() > 2 * diff.mean()  # another place, another view
