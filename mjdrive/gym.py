@@ -101,8 +101,70 @@ class MjDriveEnv(gymnasium.Env):
             self._renderer = None
 
 
+class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
+    """`num_envs` worlds of a fixed route stepped in one call on MuJoCo Warp (mjdrive.tasks.batched):
+    `gymnasium.make_vec("mjdrive/ShortRoute-v0", num_envs=N, vectorization_mode="vector_entry_point")`.
+    Next-step autoreset, as gymnasium's own vector envs: the step after an episode ended returns that
+    world's first observation, reward 0, and ignores its action. `info` holds the ended episodes'
+    scores (paper_score, route_completion, driving_score, with gymnasium's `_key` masks). Every
+    episode starts at the route start; the empty town only (docs/warp.md)."""
+
+    metadata = {"autoreset_mode": gymnasium.vector.AutoresetMode.NEXT_STEP, "render_modes": []}
+    SCORES = ("paper_score", "route_completion", "driving_score")
+
+    def __init__(self, num_envs: int = 1, task: str = "short_route", camera_size: tuple[int, int] | None = None,
+                 protocol: str = "paper", device: str | None = None):
+        import mjdrive.tasks
+        from mjdrive.sim.batched import import_warp
+        from mjdrive.tasks.batched import BatchedRouteEnv
+
+        try:
+            import_warp()
+        except UsageError as exc:
+            raise UsageError(f"{exc}; or make_vec(..., vectorization_mode='sync') for MuJoCo processes") from None
+        self.num_envs = int(num_envs)
+        self.env = BatchedRouteEnv(task, self.num_envs, camera_size, protocol, device)
+        specs = mjdrive.tasks.load(task, seed=0, cameras=False).observation_spec()
+        single = {k: _space(v) for k, v in specs.items()}
+        if camera_size:
+            single = {"cameras": spaces.Box(0, 255, (3, camera_size[1], camera_size[0], 3), np.uint8), **single}
+        self.single_observation_space = spaces.Dict(single)
+        self.single_action_space = spaces.Box(np.float32([-1, 0]), np.float32([1, 1]), (2,), np.float32)
+        self.observation_space = gymnasium.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._autoreset[:] = False
+        return self.env.reset(), {}
+
+    def step(self, actions):
+        again = np.flatnonzero(self._autoreset)
+        if len(again) < self.num_envs:
+            obs, reward, terminated, truncated, ended = self.env.step(actions)
+        else:
+            reward, terminated, truncated, ended = (np.zeros(self.num_envs), np.zeros(self.num_envs, bool),
+                                                    np.zeros(self.num_envs, bool), {})
+        if len(again):  # their episodes ended at the last step: they start again, their actions unused
+            obs = self.env.reset(worlds=again)
+            reward[again], terminated[again], truncated[again] = 0.0, False, False
+        info = {}
+        if ended:
+            mask = np.zeros(self.num_envs, dtype=bool)
+            mask[list(ended)] = True
+            for key in self.SCORES:
+                info[key] = np.array([ended[i][key] if i in ended else 0.0 for i in range(self.num_envs)])
+                info["_" + key] = mask
+        self._autoreset = terminated | truncated
+        return obs, reward, terminated, truncated, info
+
+
 def register_envs():
+    from mjdrive.tasks.batched import SUPPORTED
+
     for env_id, task in IDS.items():
         if env_id not in gymnasium.registry:
+            vector = {"vector_entry_point": "mjdrive.gym:MjDriveVectorEnv"} if task in SUPPORTED else {}
             gymnasium.register(env_id, entry_point="mjdrive.gym:MjDriveEnv", kwargs={"task": task},
-                               disable_env_checker=False)
+                               disable_env_checker=False, **vector)

@@ -86,6 +86,8 @@ class BatchedWorlds:
         self.car_body, self.velocimeter = names.car_body, names.velocimeter_adr
         self.qpos_adr, self.qvel_adr = names.qpos_adr, names.qvel_adr
         self.spin_dofs = np.array([model.jnt_dofadr[model.joint(f"spin_{w}").id] for w in car_lib.WHEELS])
+        # contact classes: the car's colliding geoms, and the static ones an infraction names (curbs, buildings)
+        self.car_geom, self.static_geom = names.car_geom, np.isin(names.geom_kind, (1, 2))
         act = names.actuators
         self.nu = model.nu
         self.steer_ids, self.drive_ids, self.brake_ids = act.steer, act.drive, act.brake
@@ -131,6 +133,18 @@ class BatchedWorlds:
 
     def forward_speeds(self) -> np.ndarray:
         return self.d.sensordata.numpy()[:, self.velocimeter].astype(np.float64)
+
+    def times(self) -> np.ndarray:
+        """(N,) simulated seconds since each world was placed."""
+        return self.d.time.numpy().astype(np.float64)
+
+    def static_contacts(self) -> np.ndarray:
+        """(N,) whether each car touches a curb or a building (World.static_contacts, as a flag)."""
+        n = int(self.d.nacon.numpy()[0])
+        geom, world = self.d.contact.geom.numpy()[:n], self.d.contact.worldid.numpy()[:n]
+        hit = (self.car_geom[geom[:, 0]] & self.static_geom[geom[:, 1]]) | \
+              (self.car_geom[geom[:, 1]] & self.static_geom[geom[:, 0]])
+        return np.bincount(world[hit], minlength=self.nworld) > 0
 
     def is_unstable(self) -> np.ndarray:
         """(N,) worlds whose state became non-finite or ran away (|qvel| > 1e3), as World.is_unstable."""

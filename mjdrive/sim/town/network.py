@@ -234,6 +234,30 @@ class RoadNetwork:
             return True
         return self.lane_at(position) is not None
 
+    def in_junctions(self, points) -> np.ndarray:
+        """(M,) whether each of (M, 2) points lies in a junction's paved square (junction_at, batched)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        B, jh = self.spec.block_length, self.spec.junction_half_size
+        nx, ny = self.spec.grid
+        i, j = np.round(p[:, 0] / B), np.round(p[:, 1] / B)  # half to even, as Python's round
+        return ((0 <= i) & (i < nx) & (0 <= j) & (j < ny) & (np.abs(p[:, 0] - i * B) <= jh)
+                & (np.abs(p[:, 1] - j * B) <= jh))
+
+    def drivable(self, points) -> np.ndarray:
+        """(M,) is_drivable of each of (M, 2) points: in a junction or on a road lane (every edge of the
+        grid has its lanes, so lane_at finds one wherever its road test passes)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        B, hw = self.spec.block_length, self.spec.road_half_width
+        nx, ny = self.spec.grid
+        x, y = p[:, 0], p[:, 1]
+        i, j = np.round(x / B), np.round(y / B)
+        north_south = (0 <= i) & (i < nx) & (np.abs(x - i * B) <= hw) & (0 <= y / B) & (y / B <= ny - 1)
+        east_west = (0 <= j) & (j < ny) & (np.abs(y - j * B) <= hw) & (0 <= x / B) & (x / B <= nx - 1)
+        # lane_at's end of the grid: a road "from" the last node to itself is no lane
+        ns_lane = north_south & (np.minimum(np.floor(y / B) + 1, ny - 1) != np.floor(y / B))
+        ew_lane = ~north_south & east_west & (np.minimum(np.floor(x / B) + 1, nx - 1) != np.floor(x / B))
+        return self.in_junctions(p) | ns_lane | ew_lane
+
     def shortest_path(self, start_lane: str, goal_lane: str) -> list[str]:
         """Lane ids from start to goal (both included), minimising driven length."""
         if start_lane not in self.lanes or goal_lane not in self.lanes:

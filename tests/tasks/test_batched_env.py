@@ -1,0 +1,109 @@
+"""The batched route task on MuJoCo Warp (its CPU device here) against the MuJoCo task."""
+
+import math
+
+import numpy as np
+import pytest
+
+import mjdrive.tasks
+from mjdrive.data.expert import Expert, ExpertConfig
+from mjdrive.utils.errors import UsageError
+
+pytest.importorskip("mujoco_warp", reason='pip install "mjdrive[warp]" (setup.sh installs it)')
+
+from mjdrive.tasks.batched import BatchedRouteEnv  # noqa: E402
+
+
+def _mujoco_episode(policy, protocol="paper"):
+    """(actions, observations after each step, rewards, episode summary) of one MuJoCo episode."""
+    from mjdrive.actors.local import episode_summary
+
+    env = mjdrive.tasks.load("short_route", seed=0, cameras=False, protocol=protocol)
+    expert = Expert(env, ExpertConfig(steer_noise=0.0), seed=0)
+    ts = env.reset()
+    actions, observations, rewards = [], [ts.observation], []
+    while not ts.last():
+        actions.append(expert.act(ts.observation) if policy == "expert" else policy(len(actions)))
+        ts = env.step(actions[-1])
+        observations.append(ts.observation)
+        rewards.append(ts.reward)
+    return np.array(actions), observations, np.array(rewards), episode_summary(env), ts.discount
+
+
+@pytest.fixture(scope="module")
+def batched():
+    return BatchedRouteEnv("short_route", nworld=2, device="cpu")
+
+
+@pytest.mark.slow
+def test_the_experts_actions_complete_the_route_with_the_same_scores(batched):
+    actions, observations, rewards, summary, _ = _mujoco_episode("expert")
+    obs = batched.reset()
+    got_rewards, ended = [], {}
+    for k, a in enumerate(actions):
+        for key in ("speed", "target"):
+            np.testing.assert_allclose(obs[key][0], observations[k][key], atol=0.05, err_msg=f"{key} at step {k}")
+        assert (obs["command"] == observations[k]["command"]).all(), k
+        obs, reward, terminated, truncated, ended = batched.step(np.tile(a, (2, 1)))
+        got_rewards.append(reward)
+        assert not truncated.any()
+        if k < len(actions) - 1:
+            assert not terminated.any() and not ended, (k, ended)
+    assert terminated.all() and set(ended) == {0, 1}
+    got = np.array(got_rewards)
+    assert (got[:, 0] == got[:, 1]).all() and got[:, 0].sum() == rewards.sum() == 80
+    # a dense point may be crossed a step earlier or later than on MuJoCo (the poses differ by < 2 cm)
+    assert np.abs(np.cumsum(got[:, 0]) - np.cumsum(rewards)).max() <= 1
+    for key in ("status", "steps", "paper_score", "route_completion", "infraction_penalty", "driving_score"):
+        assert ended[0][key] == pytest.approx(summary[key]), key
+    assert ended[0]["distance_driven"] == pytest.approx(summary["distance_driven"], abs=0.05)
+    with pytest.raises(UsageError, match="reset"):
+        batched.step(np.zeros((2, 2)))
+
+
+def test_a_mistake_ends_the_episode_as_on_the_mujoco_task(batched):
+    weave = lambda k: np.array([0.7 * math.sin(k / 6.0), 0.6])  # noqa: E731
+    actions, _, _, summary, discount = _mujoco_episode(weave)
+    assert summary["status"] == "failed: lane_invasion" and discount == 0.0
+    batched.reset()
+    for k, a in enumerate(actions):
+        _, _, terminated, truncated, ended = batched.step(np.array([a, [0.0, 0.3]]))  # world 1 drives straight on
+        if ended:
+            break
+    assert set(ended) == {0} and terminated[0] and not truncated[0]
+    assert ended[0]["status"] == summary["status"] and abs(ended[0]["steps"] - summary["steps"]) <= 1
+    assert [i["kind"] for i in ended[0]["infractions"]] == ["lane_invasion"]
+    assert batched.status(1) == "running"
+    batched.reset(worlds=[0])  # the ended world starts again, the other drives on
+    assert batched.status(0) == "running" and batched.steps.tolist() == [0, k + 1]
+
+
+def test_only_the_fixed_routes_and_known_protocols_are_offered():
+    with pytest.raises(UsageError, match="fixed routes"):
+        BatchedRouteEnv("random_route", nworld=1, device="cpu")
+    with pytest.raises(UsageError, match="protocol"):
+        BatchedRouteEnv("short_route", nworld=1, protocol="nocrash", device="cpu")
+
+
+def test_gymnasium_make_vec_gives_the_warp_worlds():
+    import gymnasium
+
+    from mjdrive.gym import MjDriveVectorEnv
+
+    envs = gymnasium.make_vec("mjdrive/ShortRoute-v0", num_envs=3, vectorization_mode="vector_entry_point",
+                              device="cpu")
+    assert isinstance(envs, MjDriveVectorEnv) and envs.num_envs == 3
+    obs, _ = envs.reset(seed=0)
+    assert envs.observation_space.contains(obs)
+    assert obs["command"].shape == (3, 6) and set(obs) == {"speed", "target", "command"}
+    full_throttle_then_off = np.array([[0.0, 1.0], [1.0, 1.0], [-1.0, 1.0]])  # worlds 1 and 2 leave the lane
+    for k in range(200):
+        obs, reward, terminated, truncated, info = envs.step(full_throttle_then_off)
+        if info:
+            break
+    assert info["_paper_score"].any() and (terminated | truncated)[info["_paper_score"]].all()
+    ended = np.flatnonzero(info["_paper_score"])
+    obs, reward, terminated, truncated, _ = envs.step(full_throttle_then_off)  # next-step autoreset
+    assert (reward[ended] == 0).all() and not (terminated | truncated)[ended].any()
+    assert (obs["speed"][ended] == 0).all()  # standing at the route start again
+    assert envs.observation_space.contains(obs)
