@@ -123,3 +123,22 @@ def test_the_expert_drives_town02_held_out_routes_without_infraction():
         assert record.route.name == f"random_route_{1_000_000 + k}"
         assert status == "completed" and not record.infractions, (k, status, record.infractions[:1])
         assert score_episode(record)["driving_score"] == 100.0
+
+
+@pytest.mark.parametrize("town", ["town01", "town02"])
+def test_the_batched_road_queries_answer_as_the_per_point_ones(town):
+    from mjdrive.sim.town.spec import get_town
+
+    net = RoadNetwork(get_town(town))
+    xmin, ymin, xmax, ymax = net.bounds
+    rng = np.random.default_rng(0)
+    scattered = np.column_stack([rng.uniform(xmin - 20, xmax + 20, 20_000), rng.uniform(ymin - 20, ymax + 20, 20_000)])
+    B, nx = net.spec.block_length, net.spec.grid[0]
+    edges = (0.0, net.spec.junction_half_size, net.spec.road_half_width, 3.5, 12.0)  # on and around the boundaries
+    near = np.array([[i * B + sx * dx, j * B + sy * dy] for i in range(-1, nx + 1) for j in range(-1, net.spec.grid[1] + 1)
+                     for dx in edges for dy in edges for sx in (-1, 1) for sy in (-1, 1)])
+    points = np.concatenate([scattered, near])
+    assert (net.in_junctions(points) == [net.junction_at(p) is not None for p in points]).all()
+    drivable = net.drivable(points)
+    assert (drivable == [net.is_drivable(p) for p in points]).all()
+    assert 0.01 < drivable.mean() < 0.9  # both answers occur
