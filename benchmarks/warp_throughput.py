@@ -4,6 +4,8 @@
                     CPU core, the full task (route progress, infractions), the rasteriser for cameras
 (b) warp physics    BatchedWorlds.step over N worlds: the car's actuation and SUBSTEPS physics steps each
 (c) warp + cameras  (b), then BatchedCameras.render of the three cameras of every world
+(d) warp task       BatchedRouteEnv.step, state only: (b) and the task's rules over worlds (progress,
+                    infractions, observation), ended episodes started again
 
 An env step is one control period (0.1 s) of one world; every figure is env steps per second over
 all worlds, and each is also given as a ratio to (a) with as many actors as this machine has cores.
@@ -27,6 +29,7 @@ import numpy as np
 import mjdrive.tasks
 from mjdrive.actors.local import Actors, ActorSpec
 from mjdrive.sim.batched import BatchedCameras, BatchedWorlds
+from mjdrive.tasks.batched import BatchedRouteEnv
 
 
 def rate(fn, steps: int, nworld: int) -> float:
@@ -75,7 +78,7 @@ def main():
     result = {"device": None, "cores": cores, "camera_size": f"{args.width}x{args.height}", "steps": args.steps,
               "process_actors": {"state": process_actors(cores, args.steps * 4, None),
                                  "cameras": process_actors(cores, args.steps, size)},
-              "warp_physics": {}, "warp_cameras": {}}
+              "warp_physics": {}, "warp_cameras": {}, "warp_task": {}}
     rng = np.random.default_rng(0)
     for n in sorted(set(args.nworld) | set(args.camera_nworld)):
         worlds = BatchedWorlds(model, n, device=args.device)
@@ -90,19 +93,30 @@ def main():
                 worlds.step(actions_for(rng, n))
                 cameras.render()
             result["warp_cameras"][n] = rate(step_and_render, args.steps, n)
-        print(f"nworld {n}: physics {result['warp_physics'].get(n, float('nan')):.1f}, with cameras "
+        if n in args.nworld:
+            task = BatchedRouteEnv("short_route", n, device=args.device)
+            task.reset()
+
+            def task_step():
+                ended = task.step(actions_for(rng, n))[4]
+                if ended:
+                    task.reset(worlds=list(ended))
+            result["warp_task"][n] = rate(task_step, args.steps, n)
+        print(f"nworld {n}: physics {result['warp_physics'].get(n, float('nan')):.1f}, task "
+              f"{result['warp_task'].get(n, float('nan')):.1f}, with cameras "
               f"{result['warp_cameras'].get(n, float('nan')):.1f} env steps/s", flush=True)
 
     base = result["process_actors"]
     print(f"\n{cores} process actors: {base['state']:.1f} env steps/s state only, {base['cameras']:.1f} with three "
           f"{result['camera_size']} cameras")
     print(f"warp on {result['device']}:")
-    print("| nworld | physics (env steps/s) | / process actors, state | with cameras | / process actors, cameras |")
-    print("| ---: | ---: | ---: | ---: | ---: |")
+    print("| nworld | physics (env steps/s) | task, state only | / process actors, state | with cameras | "
+          "/ process actors, cameras |")
+    print("| ---: | ---: | ---: | ---: | ---: | ---: |")
     for n in sorted(set(result["warp_physics"]) | set(result["warp_cameras"])):
-        p, c = result["warp_physics"].get(n), result["warp_cameras"].get(n)
-        cells = [f"{p:,.0f}" if p else "—", f"{p / base['state']:.2f}" if p else "—",
-                 f"{c:,.1f}" if c else "—", f"{c / base['cameras']:.2f}" if c else "—"]
+        p, t, c = (result[k].get(n) for k in ("warp_physics", "warp_task", "warp_cameras"))
+        cells = [f"{p:,.1f}" if p else "—", f"{t:,.1f}" if t else "—", f"{t / base['state']:.3f}" if t else "—",
+                 f"{c:,.1f}" if c else "—", f"{c / base['cameras']:.3f}" if c else "—"]
         print(f"| {n} | " + " | ".join(cells) + " |")
     if args.out:
         with open(args.out, "w") as f:
