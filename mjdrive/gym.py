@@ -106,22 +106,32 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
     `gymnasium.make_vec("mjdrive/ShortRoute-v0", num_envs=N, vectorization_mode="vector_entry_point")`.
     Next-step autoreset, as gymnasium's own vector envs: the step after an episode ended returns that
     world's first observation, reward 0, and ignores its action. `info` holds the ended episodes'
-    scores (paper_score, route_completion, driving_score, with gymnasium's `_key` masks). Every
-    episode starts at the route start; the empty town only (docs/warp.md)."""
+    scores (paper_score, route_completion, driving_score, with gymnasium's `_key` masks). Cameras as
+    the single env's (`cameras`, `camera_size`); every episode starts at the route start, in the empty
+    town (docs/warp.md). Other task options are refused, naming the sync vectoriser that takes them."""
 
     metadata = {"autoreset_mode": gymnasium.vector.AutoresetMode.NEXT_STEP, "render_modes": []}
     SCORES = ("paper_score", "route_completion", "driving_score")
 
-    def __init__(self, num_envs: int = 1, task: str = "short_route", camera_size: tuple[int, int] | None = None,
-                 protocol: str = "paper", device: str | None = None):
+    def __init__(self, num_envs: int = 1, task: str = "short_route", cameras: bool = True,
+                 camera_size: tuple[int, int] | None = None, protocol: str = "paper", device: str | None = None,
+                 **unsupported):
         import mjdrive.tasks
         from mjdrive.sim.batched import import_warp
+        from mjdrive.sim.sensors import CameraConfig
         from mjdrive.tasks.batched import BatchedRouteEnv
 
+        sync = "make_vec(..., vectorization_mode='sync') steps MuJoCo processes with every task option"
+        if unsupported:
+            raise UsageError(f"the warp vector env takes num_envs, cameras, camera_size, protocol and device, not "
+                             f"{', '.join(sorted(unsupported))}; {sync}")
         try:
             import_warp()
         except UsageError as exc:
-            raise UsageError(f"{exc}; or make_vec(..., vectorization_mode='sync') for MuJoCo processes") from None
+            raise UsageError(f"{exc}; or {sync}") from None
+        if cameras and camera_size is None:
+            camera_size = (CameraConfig().width, CameraConfig().height)
+        camera_size = tuple(camera_size) if cameras else None
         self.num_envs = int(num_envs)
         self.env = BatchedRouteEnv(task, self.num_envs, camera_size, protocol, device)
         specs = mjdrive.tasks.load(task, seed=0, cameras=False).observation_spec()
@@ -135,19 +145,22 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
 
     def reset(self, *, seed=None, options=None):
+        """Every world at the route start, or those of options["reset_mask"] (the others as they are)."""
         super().reset(seed=seed)
-        self._autoreset[:] = False
-        return self.env.reset(), {}
+        mask = (options or {}).get("reset_mask")
+        worlds = None if mask is None else np.asarray(mask, dtype=bool)
+        self._autoreset[slice(None) if worlds is None else worlds] = False
+        return self.env.reset(worlds), {}
 
     def step(self, actions):
         again = np.flatnonzero(self._autoreset)
         if len(again) < self.num_envs:
-            obs, reward, terminated, truncated, ended = self.env.step(actions)
+            obs, reward, terminated, truncated, ended = self.env.step(actions, observe=not len(again))
         else:
             reward, terminated, truncated, ended = (np.zeros(self.num_envs), np.zeros(self.num_envs, bool),
                                                     np.zeros(self.num_envs, bool), {})
         if len(again):  # their episodes ended at the last step: they start again, their actions unused
-            obs = self.env.reset(worlds=again)
+            obs = self.env.reset(worlds=again)  # everyone's observation, drawn once
             reward[again], terminated[again], truncated[again] = 0.0, False, False
         info = {}
         if ended:

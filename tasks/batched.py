@@ -22,13 +22,15 @@ from __future__ import annotations
 import numpy as np
 
 from mjdrive.rules.batched import KIND_INDEX, BatchedInfractions, BatchedProgress
-from mjdrive.rules.infractions import COLLISION_LAYOUT, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE, Infraction
+from mjdrive.rules.infractions import (AGENT_BLOCKED, COLLISION_LAYOUT, KINDS, LANE_INVASION, OFF_ROAD,
+                                       PHYSICS_DIVERGENCE, ROUTE_DEVIATION, ROUTE_TIMEOUT, Infraction)
 from mjdrive.rules.route import RoadOption
 from mjdrive.rules.scoring import EpisodeRecord, score_episode
 from mjdrive.utils.errors import UsageError
 
 SUPPORTED = ("short_route", "long_route")
 NO_KIND = -1
+STATIC_KINDS = {1: "curb", 2: "building"}  # World.geom_kind: what a collision_layout's detail names
 
 
 class BatchedRouteEnv:
@@ -64,14 +66,19 @@ class BatchedRouteEnv:
         self.outside_lanes_m = np.zeros(self.n)
         self.steps = np.zeros(self.n, dtype=np.int64)
         self.infractions: list[list[Infraction]] = [[] for _ in range(self.n)]
-        self._history: list[np.ndarray] = []  # (N, 3) x, y, time after each step, over all worlds
+        # (N, 3) x, y, time of every world: row k of an episode is its pose after its step k (row 0: placed)
+        self._history: list[np.ndarray] = []
         self._first = np.zeros(self.n, dtype=np.int64)  # where each world's episode starts in _history
+        self._diverged = np.zeros(self.n, dtype=bool)  # its physics blew up: its last finite observation stays
         self._last_obs = None
 
     # -- episodes ------------------------------------------------------------------------------
     def reset(self, worlds=None) -> dict:
-        """Start new episodes at the route start: in every world, or those indexed by `worlds`."""
-        index = np.arange(self.n) if worlds is None else np.asarray(worlds, dtype=int).ravel()
+        """Start new episodes at the route start: in every world, or those `worlds` names (indices or a
+        boolean mask). Returns the observation of every world."""
+        from mjdrive.sim.batched import world_index
+
+        index = world_index(worlds, self.n)
         self.worlds.place(np.tile(self._start, (len(index), 1)), worlds=index)
         self.progress.reset(0, index)
         self.monitor.reset(0.0, index)
@@ -81,33 +88,44 @@ class BatchedRouteEnv:
         self.last_collision[index] = np.nan
         self.outside_lanes_m[index] = 0.0
         self.steps[index] = 0
+        self._diverged[index] = False
         for i in index:
             self.infractions[i] = []
-        oldest = int(np.delete(self._first, index).min()) if len(index) < self.n else len(self._history)
-        if oldest:  # steps no running episode needs any more
+        placed = np.column_stack([self.worlds.positions()[:, :2], self.worlds.times()])
+        if self._history:  # the others' rows stay as they are: only the placed worlds' last row changes
+            last = self._history[-1].copy()
+            last[index] = placed[index]
+            self._history[-1] = last
+        else:
+            self._history.append(placed)
+        self._first[index] = len(self._history) - 1
+        oldest = int(self._first.min())
+        if oldest:  # rows no episode needs any more
             del self._history[:oldest]
             self._first -= oldest
-        positions = self.worlds.positions()[:, :2]
-        self._history.append(np.column_stack([positions, self.worlds.times()]))
-        self._first[index] = len(self._history) - 1
         return self._observe()
 
-    def step(self, actions):
+    def step(self, actions, observe: bool = True):
         """One control period of every world. Returns (observation, reward, terminated, truncated, ended):
-        arrays over worlds, and {world: summary} of the episodes that ended at this step. Worlds whose
-        episode has ended stand still until reset(worlds=...)."""
+        arrays over worlds, and {world: summary} of the episodes that ended at this step (observation
+        None with observe=False). Worlds whose episode has ended take no action (they coast, their
+        rows of `actions` unread) until reset(worlds=...)."""
         running = ~self.over
         if not running.any():
             raise UsageError("every episode has ended: call reset() (or reset(worlds=[...])) first")
+        actions = np.array(actions, dtype=np.float64)
+        if actions.ndim == 2 and actions.shape[0] == self.n:
+            actions[self.over] = 0.0
         self.worlds.step(actions)
         positions, headings = self.worlds.positions()[:, :2], self.worlds.headings()
         speeds, times = self.worlds.forward_speeds(), self.worlds.times()
         diverged = running & self.worlds.is_unstable()
         judged = running & ~diverged
         self.steps += running
-        found = self.monitor.check(positions, headings, speeds, times, self.progress, self.worlds.static_contacts(),
-                                   judged)
-        new = self._keep_once(found, positions, times, judged)
+        touching, contact_at, contact_kind = self.worlds.static_contacts()
+        lateral = self.progress.lateral.copy()  # what route_deviation was judged on
+        found = self.monitor.check(positions, headings, speeds, times, self.progress, touching, judged)
+        new = self._keep_once(found, positions, contact_at, times, judged)
         ending = judged & (new & self.end_on).any(axis=1)
         reward = self.progress.update(positions, judged & ~ending).astype(np.float64)
         first_end = np.argmax(new & self.end_on, axis=1)
@@ -116,7 +134,8 @@ class BatchedRouteEnv:
         previous = self._history[-1]
         here = np.column_stack([positions, times])
         self._history.append(np.where(diverged[:, None], previous, here))  # the last finite pose stays
-        self._log_new(new, diverged, here)
+        self._diverged |= diverged
+        self._log_new(new, diverged, here, contact_at, contact_kind, lateral)
         done = self.progress.done
         over = running & ((self.ended_by != NO_KIND) | done)
         # as RouteTask.get_termination: blocked or out of time before the end is a truncation
@@ -124,9 +143,9 @@ class BatchedRouteEnv:
         terminated = over & ~truncated
         self.over |= over
         ended = {int(i): self._summary(int(i)) for i in np.flatnonzero(over)}
-        return self._observe(diverged), reward, terminated, truncated, ended
+        return self._observe() if observe else None, reward, terminated, truncated, ended
 
-    def _keep_once(self, found, positions, times, judged) -> np.ndarray:
+    def _keep_once(self, found, positions, contact_at, times, judged) -> np.ndarray:
         """The infractions of `found` that are new events (RouteTask._new_events): a state that persists
         is one, and a collision within 5 m / 5 s of the last one kept is the same."""
         outside = found[:, KIND_INDEX[LANE_INVASION]] | found[:, KIND_INDEX[OFF_ROAD]]
@@ -135,16 +154,27 @@ class BatchedRouteEnv:
         new = found & ~self.active_kinds
         c = KIND_INDEX[COLLISION_LAYOUT]
         t0, p0 = self.last_collision[:, 0], self.last_collision[:, 1:]
-        same = (times - t0 < 5.0) & (np.hypot(*(positions - p0).T) < 5.0)  # nan (none yet): False
+        same = (times - t0 < 5.0) & (np.hypot(*(contact_at - p0).T) < 5.0)  # nan (none yet): False
         new[:, c] &= ~same
-        self.last_collision = np.where(new[:, c:c + 1], np.column_stack([times, positions]), self.last_collision)
+        self.last_collision = np.where(new[:, c:c + 1], np.column_stack([times, contact_at]), self.last_collision)
         self.active_kinds = np.where(judged[:, None], found, self.active_kinds)
         return new
 
-    def _log_new(self, new, diverged, here) -> None:
+    def _log_new(self, new, diverged, here, contact_at, contact_kind, lateral) -> None:
+        """The Infraction records of this step's new events, as InfractionMonitor.check writes them."""
+        cfg = self.monitor.config
         for i, k in zip(*np.nonzero(new)):  # rare: a loop over new events, not over worlds
-            self.infractions[i].append(Infraction(KINDS[k], int(self.steps[i]), float(here[i, 2]),
-                                                  (float(here[i, 0]), float(here[i, 1]))))
+            kind, where, detail = KINDS[k], here[i, :2], ""
+            if kind == COLLISION_LAYOUT:
+                where, detail = contact_at[i], STATIC_KINDS[int(contact_kind[i])]
+            elif kind == ROUTE_DEVIATION:
+                detail = f"{abs(lateral[i]):.1f} m from the route"
+            elif kind == AGENT_BLOCKED:
+                detail = f"below {cfg.blocked_speed} m/s for {cfg.blocked_time} s"
+            elif kind == ROUTE_TIMEOUT:
+                detail = f"limit {self.monitor.time_limit:.0f} s"
+            self.infractions[i].append(Infraction(kind, int(self.steps[i]), float(here[i, 2]),
+                                                  (float(where[0]), float(where[1])), detail))
         for i in np.flatnonzero(diverged):
             last = self._history[-1][i]
             self.infractions[i].append(Infraction(PHYSICS_DIVERGENCE, int(self.steps[i]), float(last[2]),
@@ -165,7 +195,7 @@ class BatchedRouteEnv:
                 "infractions": [f.to_dict() for f in self.infractions[i]]}
 
     # -- observations --------------------------------------------------------------------------
-    def _observe(self, diverged=None) -> dict:
+    def _observe(self) -> dict:
         positions, headings = self.worlds.positions()[:, :2], self.worlds.headings()
         target_index = self.progress.next_target()
         d = self.route.sparse[target_index] - positions
@@ -175,9 +205,9 @@ class BatchedRouteEnv:
                "command": np.eye(len(RoadOption), dtype=np.float32)[self.progress.command(target_index)]}
         if self.cameras is not None:
             obs = {"cameras": self.cameras.render(), **obs}
-        if diverged is not None and diverged.any() and self._last_obs is not None:
+        if self._diverged.any() and self._last_obs is not None:
             for k in obs:  # a world whose physics blew up shows its last finite observation
-                obs[k][diverged] = self._last_obs[k][diverged]
+                obs[k][self._diverged] = self._last_obs[k][self._diverged]
         self._last_obs = obs
         return obs
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from mjdrive.sim import car as car_lib
 from mjdrive.sim.world import SUBSTEPS, World
-from mjdrive.utils.errors import UsageError
+from mjdrive.utils.errors import StateError, UsageError
 
 
 def import_warp():
@@ -36,6 +36,18 @@ def import_warp():
     except ImportError as exc:
         raise UsageError(f"the warp backend needs MuJoCo Warp ({exc}): pip install \"mjdrive[warp]\"") from exc
     return warp, mujoco_warp
+
+
+def world_index(worlds, nworld: int) -> np.ndarray:
+    """Indices of the worlds named by `worlds`: None (all), indices, or a boolean mask over worlds."""
+    if worlds is None:
+        return np.arange(nworld)
+    w = np.asarray(worlds).ravel()
+    if w.dtype == bool:
+        if len(w) != nworld:
+            raise UsageError(f"a mask of worlds needs {nworld} entries, got {len(w)}")
+        return np.flatnonzero(w)
+    return w.astype(int)
 
 
 def ackermann_batch(steer: np.ndarray) -> np.ndarray:
@@ -73,7 +85,8 @@ def check_actions(actions, nworld: int, allow_brake: bool) -> np.ndarray:
 class BatchedWorlds:
     """`nworld` copies of one compiled mjdrive world (`mujoco.MjModel`) on a warp device."""
 
-    def __init__(self, model, nworld: int, device: str | None = None, allow_brake: bool = False):
+    def __init__(self, model, nworld: int, device: str | None = None, allow_brake: bool = False,
+                 nconmax: int = 128, njmax: int = 512):
         import mujoco
 
         if not isinstance(nworld, (int, np.integer)) or nworld < 1:
@@ -87,7 +100,10 @@ class BatchedWorlds:
         self.qpos_adr, self.qvel_adr = names.qpos_adr, names.qvel_adr
         self.spin_dofs = np.array([model.jnt_dofadr[model.joint(f"spin_{w}").id] for w in car_lib.WHEELS])
         # contact classes: the car's colliding geoms, and the static ones an infraction names (curbs, buildings)
-        self.car_geom, self.static_geom = names.car_geom, np.isin(names.geom_kind, (1, 2))
+        self.car_geom, self.geom_kind = names.car_geom, names.geom_kind
+        self.static_geom = np.isin(names.geom_kind, (1, 2))
+        self.timestep = float(model.opt.timestep)
+        self.time = np.zeros(self.nworld)  # float64 on the host, as MuJoCo's (warp's own clock is float32)
         act = names.actuators
         self.nu = model.nu
         self.steer_ids, self.drive_ids, self.brake_ids = act.steer, act.drive, act.brake
@@ -97,14 +113,16 @@ class BatchedWorlds:
             # stable contact and constraint order and reductions: a world's steps do not depend on
             # the thread schedule (without it, runs and batch sizes differ in the last bits, then more)
             self.m.opt.deterministic = self.mjw.DeterminismType.ALL
-            self.d = self.mjw.put_data(model, mujoco.MjData(model), nworld=self.nworld)
+            # contact and constraint buffers per world: the defaults from an empty MjData (48, 64) are
+            # short of a car against a curb; an overflow drops contacts, so step() refuses to go on
+            self.d = self.mjw.put_data(model, mujoco.MjData(model), nworld=self.nworld, nconmax=nconmax, njmax=njmax)
 
     # -- state ---------------------------------------------------------------------------------
     def place(self, poses, worlds=None) -> None:
         """Reset worlds to rows (x, y, heading, speed), as World.place_car: every world, or those
         indexed by `worlds` (one row each); the others keep their state."""
         poses = np.asarray(poses, dtype=np.float64)
-        index = np.arange(self.nworld) if worlds is None else np.asarray(worlds, dtype=int).ravel()
+        index = world_index(worlds, self.nworld)
         if poses.shape != (len(index), 4) or not np.isfinite(poses).all():
             raise UsageError(f"poses must be {len(index)} finite rows (x, y, heading, speed), got shape {poses.shape}")
         if len(index) and (index.min() < 0 or index.max() >= self.nworld or len(set(index)) != len(index)):
@@ -123,6 +141,7 @@ class BatchedWorlds:
             self.d.qpos.assign(qpos)
             self.d.qvel.assign(qvel)
             self.mjw.forward(self.m, self.d)
+        self.time[index] = 0.0
 
     def positions(self) -> np.ndarray:
         return self.d.xpos.numpy()[:, self.car_body].astype(np.float64)
@@ -135,16 +154,26 @@ class BatchedWorlds:
         return self.d.sensordata.numpy()[:, self.velocimeter].astype(np.float64)
 
     def times(self) -> np.ndarray:
-        """(N,) simulated seconds since each world was placed."""
-        return self.d.time.numpy().astype(np.float64)
+        """(N,) simulated seconds since each world was placed (summed in float64, as MuJoCo's data.time)."""
+        return self.time.copy()
 
-    def static_contacts(self) -> np.ndarray:
-        """(N,) whether each car touches a curb or a building (World.static_contacts, as a flag)."""
+    def static_contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each car's contact with a curb or a building, as World.static_contacts()[0]: (N,) whether it
+        touches one, (N, 2) where (the first such contact; nan where none), (N,) its kind (1 curb,
+        2 building, 0 none)."""
         n = int(self.d.nacon.numpy()[0])
         geom, world = self.d.contact.geom.numpy()[:n], self.d.contact.worldid.numpy()[:n]
-        hit = (self.car_geom[geom[:, 0]] & self.static_geom[geom[:, 1]]) | \
-              (self.car_geom[geom[:, 1]] & self.static_geom[geom[:, 0]])
-        return np.bincount(world[hit], minlength=self.nworld) > 0
+        car_first = self.car_geom[geom[:, 0]] & self.static_geom[geom[:, 1]]
+        car_second = self.car_geom[geom[:, 1]] & self.static_geom[geom[:, 0]]
+        hit = np.flatnonzero(car_first | car_second)
+        touching, where, kind = np.zeros(self.nworld, bool), np.full((self.nworld, 2), np.nan), np.zeros(self.nworld, int)
+        worlds, first = np.unique(world[hit], return_index=True)
+        if len(worlds):
+            c = hit[first]
+            touching[worlds] = True
+            where[worlds] = self.d.contact.pos.numpy()[c, :2]
+            kind[worlds] = self.geom_kind[np.where(car_first[c], geom[c, 1], geom[c, 0])]
+        return touching, where, kind
 
     def is_unstable(self) -> np.ndarray:
         """(N,) worlds whose state became non-finite or ran away (|qvel| > 1e3), as World.is_unstable."""
@@ -171,12 +200,19 @@ class BatchedWorlds:
             self.d.ctrl.assign(ctrl.astype(np.float32))
             if not self.device.is_cuda:
                 self._substeps(substeps)
-                return
-            if self._graph is None or self._graph[0] != substeps:
-                with self.wp.ScopedCapture() as capture:
-                    self._substeps(substeps)
-                self._graph = (substeps, capture.graph)
-            self.wp.capture_launch(self._graph[1])
+            else:
+                if self._graph is None or self._graph[0] != substeps:
+                    with self.wp.ScopedCapture() as capture:
+                        self._substeps(substeps)
+                    self._graph = (substeps, capture.graph)
+                self.wp.capture_launch(self._graph[1])
+        for _ in range(substeps):  # as mj_step advances data.time, one timestep at a time
+            self.time += self.timestep
+        overflow = self.d.overflow.numpy()
+        if overflow.any():
+            raise StateError(f"MuJoCo Warp ran out of contact or constraint room in worlds "
+                             f"{np.flatnonzero(overflow)[:10].tolist()} (OverflowType bits {int(overflow.max())}) and "
+                             "dropped some: build BatchedWorlds with a larger nconmax / njmax")
 
     def _substeps(self, n: int) -> None:
         # as dm_control's (legacy) step, which the tasks take: step2 then step1, so positions and

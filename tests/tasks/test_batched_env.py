@@ -74,8 +74,16 @@ def test_a_mistake_ends_the_episode_as_on_the_mujoco_task(batched):
     assert ended[0]["status"] == summary["status"] and abs(ended[0]["steps"] - summary["steps"]) <= 1
     assert [i["kind"] for i in ended[0]["infractions"]] == ["lane_invasion"]
     assert batched.status(1) == "running"
-    batched.reset(worlds=[0])  # the ended world starts again, the other drives on
-    assert batched.status(0) == "running" and batched.steps.tolist() == [0, k + 1]
+    batched.step(np.array([[np.nan, np.nan], [0.0, 0.3]]))  # an ended world's row is not read
+    batched.reset(worlds=np.array([True, False]))  # the ended world starts again, the other drives on
+    assert batched.status(0) == "running" and batched.steps.tolist() == [0, k + 2]
+    while 1 not in ended:
+        _, _, _, _, ended = batched.step(np.array([[0.0, 0.3], [0.0, 0.3]]))
+    # world 1's episode ran on across world 0's end and reset: scored as the same drive alone on MuJoCo
+    _, _, _, alone, _ = _mujoco_episode(lambda k: np.array([0.0, 0.3]))
+    assert ended[1]["status"] == alone["status"] and abs(ended[1]["steps"] - alone["steps"]) <= 1
+    assert abs(ended[1]["paper_score"] - alone["paper_score"]) <= 1
+    assert ended[1]["duration"] == pytest.approx(alone["duration"], abs=0.11)
 
 
 def test_only_the_fixed_routes_and_known_protocols_are_offered():
@@ -90,8 +98,10 @@ def test_gymnasium_make_vec_gives_the_warp_worlds():
 
     from mjdrive.gym import MjDriveVectorEnv
 
+    with pytest.raises(UsageError, match="mode.*sync"):  # an option of the MuJoCo tasks only
+        gymnasium.make_vec("mjdrive/ShortRoute-v0", num_envs=2, vectorization_mode="vector_entry_point", mode="training")
     envs = gymnasium.make_vec("mjdrive/ShortRoute-v0", num_envs=3, vectorization_mode="vector_entry_point",
-                              device="cpu")
+                              cameras=False, device="cpu")
     assert isinstance(envs, MjDriveVectorEnv) and envs.num_envs == 3
     obs, _ = envs.reset(seed=0)
     assert envs.observation_space.contains(obs)
