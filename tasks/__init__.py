@@ -14,7 +14,8 @@
 A domain is a town (town01, and the smaller town02 for held-out testing); every task of the suite
 is a route-following task (`route_following`). Tags: `paper` (the paper's two routes),
 `generalisation` (held-out random routes), `traffic` (the same with other vehicles and lights).
-The gymnasium ids (`mjdrive/ShortRoute-v0`, ...) are built from this registry.
+The gymnasium ids (`mjdrive/ShortRoute-v0`, ...) are built from this registry. `batched` runs the
+fixed routes over many worlds at once on MuJoCo Warp (docs/warp.md).
 
 Importing this module is cheap: dm_control's rendering and physics load with the first task.
 """
