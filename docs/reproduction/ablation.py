@@ -51,6 +51,12 @@ ROWS = {
                                      "--log-std-anneal", "100000", "--log-std-max-final", "-2", "--lr", "3e-4",
                                      "--epochs", "10", "--minibatch-size", "64", "--clip", "0.2", "--value-head",
                                      "separate"]),
+    # the annealed std and, on top, the lr annealed to 0 (the std-anneal row's seed 2 reached 80 / 80, then
+    # lost it in its last 5 updates while its policy still moved at the full lr)
+    "gail_sb3_std_lr_anneal": ("gail", ["--learn-log-std", "--log-std", "-1", "-1", "--log-std-max", "-1",
+                                        "--log-std-anneal", "100000", "--log-std-max-final", "-2", "--lr-anneal",
+                                        "151200", "--lr", "3e-4", "--epochs", "10", "--minibatch-size", "64",
+                                        "--clip", "0.2", "--value-head", "separate"]),
     # the bounded row with its lr annealed linearly to 0 over the 151,200 interactions (CleanRL's anneal_lr)
     "gail_sb3_lr_anneal": ("gail", ["--learn-log-std", "--log-std", "-1", "-1", "--log-std-max", "-1",
                                     "--lr-anneal", "151200", "--lr", "3e-4", "--epochs", "10", "--minibatch-size",
