@@ -116,7 +116,6 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
     def __init__(self, num_envs: int = 1, task: str = "short_route", cameras: bool = True,
                  camera_size: tuple[int, int] | None = None, protocol: str = "paper", device: str | None = None,
                  **unsupported):
-        import mjdrive.tasks
         from mjdrive.sim.batched import import_warp
         from mjdrive.sim.sensors import CameraConfig
         from mjdrive.tasks.batched import BatchedRouteEnv
@@ -134,8 +133,7 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
         camera_size = tuple(camera_size) if cameras else None
         self.num_envs = int(num_envs)
         self.env = BatchedRouteEnv(task, self.num_envs, camera_size, protocol, device)
-        specs = mjdrive.tasks.load(task, seed=0, cameras=False).observation_spec()
-        single = {k: _space(v) for k, v in specs.items()}
+        single = {k: _space(v) for k, v in self.env.state_spec.items()}
         if camera_size:
             single = {"cameras": spaces.Box(0, 255, (3, camera_size[1], camera_size[0], 3), np.uint8), **single}
         self.single_observation_space = spaces.Dict(single)

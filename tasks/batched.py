@@ -26,6 +26,7 @@ from mjdrive.rules.infractions import (AGENT_BLOCKED, COLLISION_LAYOUT, KINDS, L
                                        PHYSICS_DIVERGENCE, ROUTE_DEVIATION, ROUTE_TIMEOUT, Infraction)
 from mjdrive.rules.route import RoadOption
 from mjdrive.rules.scoring import EpisodeRecord, score_episode
+from mjdrive.sim.batched import world_index
 from mjdrive.utils.errors import UsageError
 
 SUPPORTED = ("short_route", "long_route")
@@ -51,6 +52,7 @@ class BatchedRouteEnv:
         rt = reference.task
         self.task_name, self.protocol, self.n = task, protocol, int(nworld)
         self.route, self.network = rt.route, rt.network
+        self.state_spec = reference.observation_spec()  # the state observations' dm_env specs, per world
         self.worlds = BatchedWorlds(reference.physics.model.ptr, nworld, device=device)
         self.cameras = BatchedCameras(self.worlds, rt.render_model, *camera_size) if camera_size else None
         self.progress = BatchedProgress(self.route, self.n)
@@ -76,8 +78,6 @@ class BatchedRouteEnv:
     def reset(self, worlds=None) -> dict:
         """Start new episodes at the route start: in every world, or those `worlds` names (indices or a
         boolean mask). Returns the observation of every world."""
-        from mjdrive.sim.batched import world_index
-
         index = world_index(worlds, self.n)
         self.worlds.place(np.tile(self._start, (len(index), 1)), worlds=index)
         self.progress.reset(0, index)
