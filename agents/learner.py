@@ -1,6 +1,6 @@
 """The training loop of PPO, GAIL and BC-GAIL, read top to bottom.
 
-    actors (N task processes, training mode) -> rollout (T x N) -> [GAIL: the critic's estimate
+    actors (N task processes, or N worlds on MuJoCo Warp; training mode) -> rollout (T x N) -> [GAIL: the critic's estimate
     on the new rollout -> critic epochs over rollout + expert minibatches -> rewards from D] ->
     return normalisation -> GAE -> PPO epochs [BC-GAIL: + alpha * BC loss on an expert
     minibatch] -> new weights -> actors.
@@ -67,20 +67,22 @@ from mjdrive.agents.critic import Critic
 from mjdrive.agents.gail import GAILConfig, critic_epochs_at
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.agents.ppo import LOG_STD_UNBOUNDED, PPOConfig, log_std_bound, lr_at, normalise_advantages, ppo_loss
-from mjdrive.agents.rollout import ReturnNormaliser, collect, gae, stack_obs
+from mjdrive.agents.rollout import ReturnNormaliser, collect, collect_batched, gae, stack_obs
 from mjdrive.agents.threads import inference_threads, torch_threads, update_threads
 from mjdrive.utils.errors import MjdriveError, UsageError
 
 # What may differ between a run and its resumption: the budget, and where the learner runs.
-# Where the actors run may change too (the same seeds give the same rollouts on either backend).
+# Where the actors run may change too between local and ray (the same seeds give the same rollouts on
+# both); not to or from warp, whose physics and snapshots are its own.
 # So may the paths of the run and of its dataset, so that a run moved to another folder or machine
 # resumes there: the dataset's content is checked by its fingerprint instead.
-RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_cpus", "actor_gpus", "out",
+RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_cpus", "actor_gpus", "warp_device", "out",
                      "dataset", "readout",  # readout: what evaluations drive, not how the policy learns
                      "threads", "inference_threads")  # where it runs (float sums may differ in their last bits)
 # settings added after checkpoints were written, with the value under which those trained
 ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED, "critic_input": "cameras", "threads": 0, "inference_threads": 0,
-               "overlap": False, "log_std_anneal": 0, "log_std_max_final": LOG_STD_UNBOUNDED, "lr_anneal": 0}
+               "overlap": False, "log_std_anneal": 0, "log_std_max_final": LOG_STD_UNBOUNDED, "lr_anneal": 0,
+               "warp_device": ""}
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
@@ -167,6 +169,10 @@ def make_actors(config: PPOConfig, specs: list[ActorSpec]) -> ActorGroup:
     """The training actors on the chosen backend: the only place that tells the two apart. Ray
     is imported only for --backend ray. The evaluator stays a local process beside the learner
     on either backend: one actor, run between updates."""
+    if config.backend == "warp":
+        from mjdrive.actors.warp import WarpActors
+
+        return WarpActors(specs, device=config.warp_device or None)
     if config.backend == "ray":
         from mjdrive.actors.ray import RayActors
 
@@ -360,6 +366,8 @@ def _check_resume(ck: dict, config, fingerprint) -> None:
     now = _config_dict(config)
     saved = {**ADDED_SINCE, **ck["config"]}
     diff = settings_difference(saved, now, [k for k in now if k not in RESUMABLE_CHANGES])
+    if (saved.get("backend") == "warp") != (config.backend == "warp"):  # other physics, another snapshot format
+        diff += settings_difference(saved, now, ["backend"])
     if diff:
         named = "; ".join(diff)
         raise UsageError(f"{config.out}/last.pt was trained with other settings ({named}); resume with the "
@@ -465,7 +473,8 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
 
     def gather(behaviour, start_obs):
         with torch_threads(n_inference_threads):
-            return collect(actors, behaviour, start_obs, steps_per_actor, generator, device, bar.update)
+            how = collect_batched if getattr(actors, "batched", False) else collect
+            return how(actors, behaviour, start_obs, steps_per_actor, generator, device, bar.update)
 
     try:
         with make_actors(config, train_specs) as actors, \

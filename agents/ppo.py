@@ -18,7 +18,7 @@ from mjdrive.utils.errors import UsageError
 PER_TASK = {"short_route": dict(timesteps_per_update=2400, minibatch_size=300)}
 LONG = dict(timesteps_per_update=7200, minibatch_size=900)
 EVAL_PROTOCOLS = ("paper", "leaderboard")
-BACKENDS = ("local", "ray")
+BACKENDS = ("local", "ray", "warp")
 ADVANTAGE_NORMS = ("rollout", "minibatch")
 COMPLETION_RESTARTS = ("start", "random")
 # PPO's and the tasks' settings of the first version here (agents/gail.py's FIRST_VERSION adds the
@@ -141,8 +141,14 @@ class PPOConfig:
     actor_timeout: float = 120.0
     """Seconds without an answer after which an actor counts as hung."""
     backend: str = "local"
-    """Where the actors run: local (processes on this machine) or ray (Ray actors on this machine or a
-    cluster, restarted when they die; pip install "mjdrive[ray]"; see docs/scaling.md)."""
+    """Where the actors run: local (processes on this machine), ray (Ray actors on this machine or a
+    cluster, restarted when they die; pip install "mjdrive[ray]"; see docs/scaling.md) or warp (the
+    --actors episodes as worlds of one batched environment on MuJoCo Warp, on a GPU where there is one;
+    the fixed routes of the empty town; pip install "mjdrive[warp]"; see docs/warp.md). The evaluator is
+    a MuJoCo process on every backend."""
+    warp_device: str = ""
+    """The warp device the worlds of --backend warp run on (cpu, cuda:0, ...); empty: warp's default, the
+    first GPU, else the CPU."""
     ray_address: str = ""
     """Ray cluster to join with --backend ray (e.g. HEAD_IP:6379); empty: RAY_ADDRESS if set, else a
     local Ray on this machine's cores."""
@@ -194,7 +200,15 @@ class PPOConfig:
         if self.eval_every < 0:
             raise UsageError(f"eval_every must be >= 0, got {self.eval_every}")
         if self.backend not in BACKENDS:
-            raise UsageError(f"backend must be local or ray, got {self.backend!r}")
+            raise UsageError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.backend == "warp":
+            from mjdrive.tasks.batched import SUPPORTED
+
+            if self.task not in SUPPORTED:
+                raise UsageError(f"--backend warp runs the fixed routes {', '.join(SUPPORTED)}, not {self.task!r} "
+                                 "(random routes and traffic are not built on it yet: docs/warp.md); use --backend local")
+        elif self.warp_device:
+            raise UsageError("--warp-device places the worlds of --backend warp: add --backend warp")
         if self.backend == "local" and (self.ray_address or self.actor_cpus or self.actor_gpus):
             raise UsageError("--ray-address, --actor-cpus and --actor-gpus place Ray actors: add --backend ray")
         for name in ("actor_cpus", "actor_gpus"):

@@ -144,6 +144,46 @@ def collect(actors, policy, obs: list[dict], n_steps: int, generator: torch.Gene
                    timing["env"], timing["inference"], restarts, recollected, timing["policy"]), end_obs
 
 
+def collect_batched(worlds, policy, obs: dict, n_steps: int, generator: torch.Generator, device="cpu",
+                    on_steps=None):
+    """collect() for a batched backend (mjdrive.actors.warp.WarpActors): the N worlds step in one
+    call and answer as arrays, so the rollout is written a step at a time with no loop over worlds.
+    `obs` is a dict of (N, ...) arrays; returns (rollout, observations to continue from). No world
+    restarts mid-rollout (none is a process that can die), so each column is collected once."""
+    n = len(worlds)
+    current = {k: obs[k] for k in OBS_KEYS if k in obs}
+    buf = {k: np.empty((n_steps, n) + v.shape[1:], dtype=v.dtype) for k, v in current.items()}
+    actions = np.empty((n_steps, n, 2), dtype=np.float32)
+    log_probs, values, rewards, trunc_values = (np.zeros((n_steps, n), dtype=np.float32) for _ in range(4))
+    dones = np.zeros((n_steps, n), dtype=bool)
+    episodes, timing = [], {"env": 0.0, "inference": 0.0, "policy": 0.0}
+    policy.eval()
+    for t in range(n_steps):
+        for k, v in current.items():
+            buf[k][t] = v
+        t0 = time.perf_counter()
+        actions[t], log_probs[t], values[t] = policy_step(policy, current, device, generator)
+        t1 = time.perf_counter()
+        r = worlds.step(actions[t])
+        t2 = time.perf_counter()
+        rewards[t], dones[t] = r.reward, r.terminated | r.truncated
+        cut = np.flatnonzero(r.truncated)
+        if len(cut):
+            trunc_values[t, cut] = values_of(policy, {k: r.final_observation[k][cut] for k in current}, device)
+        episodes += [{**e, "actor": i, "step": t} for i, e in sorted(r.episodes.items())]
+        current = {k: r.observation[k] for k in current}
+        timing["env"] += t2 - t1
+        timing["policy"] += t1 - t0
+        timing["inference"] += (t1 - t0) + (time.perf_counter() - t2)
+        if on_steps is not None:
+            on_steps(n)
+    t0 = time.perf_counter()
+    last_values = values_of(policy, current, device)
+    timing["inference"] += time.perf_counter() - t0
+    return Rollout(buf, actions, log_probs, values, rewards, dones, trunc_values, last_values, episodes,
+                   timing["env"], timing["inference"], policy_time=timing["policy"]), r.observation
+
+
 def gae(rewards, values, dones, trunc_values, last_values, gamma: float, lam: float):
     """Generalised advantage estimation over (T, N) arrays. Returns (advantages, returns).
 

@@ -8,8 +8,12 @@ command, and the three cameras when asked). An episode's scores are those of `sc
 computed when it ends.
 
 What it covers: the paper's empty town (no traffic, no traffic lights, the default lighting; no
-fog on warp), the fixed routes (short_route, long_route), every episode from the route start
-(the tasks' evaluation mode). Training-mode restarts are not built yet. docs/warp.md.
+fog on warp), the fixed routes (short_route, long_route), in both of the tasks' modes: evaluation
+(every episode from the route start) and training (RouteTask's restarts: where the last episode's
+mistake was, less `restart_back_off` metres, 90% of the time; after a completed route at its start
+or at random, per `restart_after_completion`; else at a random dense point, drawn from one numpy
+generator seeded with `seed`). `get_state()` / `set_state()` snapshot and restore every world's
+episode exactly. docs/warp.md.
 
     env = BatchedRouteEnv("short_route", nworld=64, camera_size=(96, 54))
     obs = env.reset()                                  # {"cameras": (64, 3, 54, 96, 3), "speed": (64, 1), ...}
@@ -27,10 +31,14 @@ from mjdrive.rules.infractions import (AGENT_BLOCKED, COLLISION_LAYOUT, KINDS, L
 from mjdrive.rules.route import RoadOption
 from mjdrive.rules.scoring import EpisodeRecord, score_episode
 from mjdrive.sim.batched import world_index
-from mjdrive.utils.errors import UsageError
+from mjdrive.sim.town.geometry import wrap_angle
+from mjdrive.utils.errors import StateError, UsageError
 
 SUPPORTED = ("short_route", "long_route")
 NO_KIND = -1
+# the per-world arrays of the episodes in progress that a snapshot holds
+_EPISODE_ARRAYS = ("ended_by", "over", "active_kinds", "last_collision", "outside_lanes_m", "steps", "start_index",
+                   "restart_index", "_diverged")
 STATIC_KINDS = {1: "curb", 2: "building"}  # World.geom_kind: what a collision_layout's detail names
 
 
@@ -38,19 +46,32 @@ class BatchedRouteEnv:
     """`nworld` episodes of one fixed route task, stepped together on a warp device."""
 
     def __init__(self, task: str = "short_route", nworld: int = 16, camera_size: tuple[int, int] | None = None,
-                 protocol: str = "paper", device: str | None = None):
+                 protocol: str = "paper", device: str | None = None, mode: str = "evaluation", seed: int = 0,
+                 restart_back_off: float = 0.0, restart_after_completion: str = "start", privileged: bool = False):
         import mjdrive.tasks
         from mjdrive.sim.batched import BatchedCameras, BatchedWorlds
-        from mjdrive.tasks.route_following import PROTOCOLS, TRUNCATIONS
+        from mjdrive.tasks.route_following import EVALUATION, PROTOCOLS, TRAINING, TRUNCATIONS
 
         if task not in SUPPORTED:
             raise UsageError(f"the warp backend runs the fixed routes {', '.join(SUPPORTED)}, not {task!r} "
                              "(random routes and traffic are not built on it yet: docs/warp.md)")
         if protocol not in PROTOCOLS:
             raise UsageError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
-        reference = mjdrive.tasks.load(task, seed=0, cameras=False, protocol=protocol)
+        if mode not in (EVALUATION, TRAINING):
+            raise UsageError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
+        if restart_after_completion not in ("start", "random"):
+            raise UsageError(f"restart_after_completion must be start or random, got {restart_after_completion!r}")
+        if not np.isfinite(restart_back_off) or restart_back_off < 0:
+            raise UsageError(f"restart_back_off must be a finite number of metres >= 0, got {restart_back_off!r}")
+        # the task as the MuJoCo backend builds it: its model, route, rules and specs
+        reference = mjdrive.tasks.load(task, seed=0, cameras=False, protocol=protocol, privileged=privileged,
+                                       mode=mode, restart_back_off=restart_back_off,
+                                       restart_after_completion=restart_after_completion)
         rt = reference.task
-        self.task_name, self.protocol, self.n = task, protocol, int(nworld)
+        self.task_name, self.protocol, self.n, self.mode, self.privileged = task, protocol, int(nworld), mode, privileged
+        self.training, self.restart_after_completion = mode == TRAINING, restart_after_completion
+        self.backed_off = rt.backed_off  # RouteTask's back-off, which takes arrays of dense points too
+        self.random = np.random.default_rng(seed)  # training starts
         self.route, self.network = rt.route, rt.network
         self.state_spec = reference.observation_spec()  # the state observations' dm_env specs, per world
         self.worlds = BatchedWorlds(reference.physics.model.ptr, nworld, device=device)
@@ -59,7 +80,11 @@ class BatchedRouteEnv:
         self.monitor = BatchedInfractions(self.route, self.network, self.n, rt.infraction_config)
         self.end_on = np.array([k in PROTOCOLS[protocol] for k in KINDS])
         self.truncations = np.array([k in TRUNCATIONS for k in KINDS])
-        self._start = np.array([*self.route.start_pose(0), 0.0])
+        in_junction = np.flatnonzero(self.route.in_junction)
+        ahead = np.searchsorted(in_junction, np.arange(self.route.n_dense))  # the first junction point at or after each
+        self._junction_ahead_s = np.where(ahead < len(in_junction),
+                                          self.route.dense_s[in_junction[np.minimum(ahead, len(in_junction) - 1)]],
+                                          self.route.dense_s[-1])
         # per world: the episode so far
         self.ended_by = np.full(self.n, NO_KIND)  # index into KINDS of what ended the episode
         self.over = np.ones(self.n, dtype=bool)  # ended or completed: ignored until reset
@@ -67,6 +92,8 @@ class BatchedRouteEnv:
         self.last_collision = np.full((self.n, 3), np.nan)  # time, x, y of the last collision kept
         self.outside_lanes_m = np.zeros(self.n)
         self.steps = np.zeros(self.n, dtype=np.int64)
+        self.start_index = np.zeros(self.n, dtype=np.int64)  # the dense point each episode started at
+        self.restart_index = np.full(self.n, -1)  # training: the dense point of the mistake that ended it (-1: none)
         self.infractions: list[list[Infraction]] = [[] for _ in range(self.n)]
         # (N, 3) x, y, time of every world: row k of an episode is its pose after its step k (row 0: placed)
         self._history: list[np.ndarray] = []
@@ -75,12 +102,18 @@ class BatchedRouteEnv:
         self._last_obs = None
 
     # -- episodes ------------------------------------------------------------------------------
-    def reset(self, worlds=None) -> dict:
-        """Start new episodes at the route start: in every world, or those `worlds` names (indices or a
-        boolean mask). Returns the observation of every world."""
+    def reset(self, worlds=None, observe: bool = True) -> dict | None:
+        """Start new episodes: in every world, or those `worlds` names (indices or a boolean mask); at
+        the route start in evaluation, where the training restarts say in training. Returns the
+        observation of every world (None with observe=False)."""
         index = world_index(worlds, self.n)
-        self.worlds.place(np.tile(self._start, (len(index), 1)), worlds=index)
-        self.progress.reset(0, index)
+        starts = self._starts(index)
+        s = self.route.dense_s[starts]
+        x, y = self.route.path.point_at(s).T
+        self.worlds.place(np.column_stack([x, y, self.route.path.headings_at(s), np.zeros(len(index))]), worlds=index)
+        self.progress.reset(starts, index)
+        self.start_index[index] = starts
+        self.restart_index[index] = -1
         self.monitor.reset(0.0, index)
         self.ended_by[index] = NO_KIND
         self.over[index] = False
@@ -103,7 +136,20 @@ class BatchedRouteEnv:
         if oldest:  # rows no episode needs any more
             del self._history[:oldest]
             self._first -= oldest
-        return self._observe()
+        return self.observe() if observe else None
+
+    def _starts(self, index: np.ndarray) -> np.ndarray:
+        """The dense points the episodes of worlds `index` start at (RouteTask.initialize_episode, batched)."""
+        from mjdrive.tasks.route_following import RESTART_AT_INFRACTION
+
+        if not self.training:
+            return np.zeros(len(index), dtype=np.int64)
+        at_mistake = (self.restart_index[index] >= 0) & (self.random.uniform(size=len(index)) < RESTART_AT_INFRACTION)
+        anywhere = self.random.integers(0, self.route.n_dense - 1, size=len(index))
+        completed = (self.ended_by[index] == NO_KIND) & self.progress.done[index]
+        if self.restart_after_completion == "start":
+            anywhere = np.where(completed, 0, anywhere)
+        return np.where(at_mistake, self.backed_off(np.maximum(self.restart_index[index], 0)), anywhere).astype(np.int64)
 
     def step(self, actions, observe: bool = True):
         """One control period of every world. Returns (observation, reward, terminated, truncated, ended):
@@ -131,6 +177,9 @@ class BatchedRouteEnv:
         first_end = np.argmax(new & self.end_on, axis=1)
         self.ended_by = np.where(ending, first_end, self.ended_by)
         self.ended_by = np.where(diverged, KIND_INDEX[PHYSICS_DIVERGENCE], self.ended_by)
+        # where a training episode that ends in a mistake restarts: the points crossed before it
+        self.restart_index = np.where(ending | diverged, np.minimum(self.progress.crossed, self.route.n_dense - 1),
+                                      self.restart_index)
         previous = self._history[-1]
         here = np.column_stack([positions, times])
         self._history.append(np.where(diverged[:, None], previous, here))  # the last finite pose stays
@@ -143,7 +192,7 @@ class BatchedRouteEnv:
         terminated = over & ~truncated
         self.over |= over
         ended = {int(i): self._summary(int(i)) for i in np.flatnonzero(over)}
-        return self._observe() if observe else None, reward, terminated, truncated, ended
+        return self.observe() if observe else None, reward, terminated, truncated, ended
 
     def _keep_once(self, found, positions, contact_at, times, judged) -> np.ndarray:
         """The infractions of `found` that are new events (RouteTask._new_events): a state that persists
@@ -189,13 +238,15 @@ class BatchedRouteEnv:
 
     def _summary(self, i: int) -> dict:
         track = np.stack([h[i] for h in self._history[self._first[i]:]])
-        record = EpisodeRecord(self.route, track[:, :2], track[:, 2], list(self.infractions[i]), start_index=0,
+        start = int(self.start_index[i])
+        record = EpisodeRecord(self.route, track[:, :2], track[:, 2], list(self.infractions[i]), start_index=start,
                                outside_lanes_m=float(self.outside_lanes_m[i]))
-        return {"status": self.status(i), "start_index": 0, "steps": int(self.steps[i]), **score_episode(record),
+        return {"status": self.status(i), "start_index": start, "steps": int(self.steps[i]), **score_episode(record),
                 "infractions": [f.to_dict() for f in self.infractions[i]]}
 
     # -- observations --------------------------------------------------------------------------
-    def _observe(self) -> dict:
+    def observe(self) -> dict:
+        """The observation of every world as it stands (the cameras drawn again)."""
         positions, headings = self.worlds.positions()[:, :2], self.worlds.headings()
         target_index = self.progress.next_target()
         d = self.route.sparse[target_index] - positions
@@ -203,6 +254,8 @@ class BatchedRouteEnv:
         obs = {"speed": self.worlds.forward_speeds()[:, None].astype(np.float32),
                "target": np.column_stack([d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c]).astype(np.float32),
                "command": np.eye(len(RoadOption), dtype=np.float32)[self.progress.command(target_index)]}
+        if self.privileged:
+            obs["privileged"] = self._privileged_state(positions, headings)
         if self.cameras is not None:
             obs = {"cameras": self.cameras.render(), **obs}
         if self._diverged.any() and self._last_obs is not None:
@@ -210,4 +263,52 @@ class BatchedRouteEnv:
                 obs[k][self._diverged] = self._last_obs[k][self._diverged]
         self._last_obs = obs
         return obs
+
+    def _privileged_state(self, positions, headings) -> np.ndarray:
+        """(N, 3) RouteTask._privileged_state of every car: lateral offset m (left +), heading error rad,
+        route distance to the next junction m."""
+        route = self.route
+        s, r = self.progress.project(positions)
+        heading_error = wrap_angle(headings - route.path.headings_at(s))
+        i = np.searchsorted(route.dense_s, s, side="right") - 1
+        inside = (i >= 0) & route.in_junction[np.maximum(i, 0)]
+        to_junction = np.where(inside, 0.0, np.maximum(0.0, self._junction_ahead_s[np.maximum(i, 0)] - s))
+        return np.column_stack([r, heading_error, to_junction]).astype(np.float32)
+
+    # -- snapshots -----------------------------------------------------------------------------
+    def get_state(self) -> dict:
+        """Every world's episode as plain values and arrays (a training checkpoint stores it): the physics,
+        the rules' state, the episodes so far and the restarts' random generator."""
+        return {"task_name": self.task_name, "nworld": self.n, "mode": self.mode, "protocol": self.protocol,
+                "worlds": self.worlds.get_state(),
+                "progress": {k: getattr(self.progress, k).copy() for k in ("crossed", "s", "lateral")},
+                "monitor": {k: getattr(self.monitor, k).copy() for k in ("start_time", "still_since")},
+                **{k: getattr(self, k).copy() for k in _EPISODE_ARRAYS},
+                "infractions": [[(f.kind, f.step, f.time, tuple(f.position), f.detail) for f in per_world]
+                                for per_world in self.infractions],
+                "history": np.stack(self._history), "first": self._first.copy(),
+                "last_obs": None if self._last_obs is None else {k: v.copy() for k, v in self._last_obs.items()},
+                "random": self.random.bit_generator.state}
+
+    def set_state(self, state: dict) -> dict:
+        """Restore a get_state() snapshot (of this task, mode and number of worlds); returns the
+        observation of every world as it was then."""
+        ours = {"task_name": self.task_name, "nworld": self.n, "mode": self.mode, "protocol": self.protocol}
+        theirs = {k: state.get(k) for k in ours}
+        if theirs != ours:
+            raise StateError(f"this snapshot is of {theirs}, this environment {ours}: restore it into a "
+                             "BatchedRouteEnv made with the same task, nworld, mode and protocol")
+        self.worlds.set_state(state["worlds"])
+        for k, v in state["progress"].items():
+            setattr(self.progress, k, np.array(v))
+        for k, v in state["monitor"].items():
+            setattr(self.monitor, k, np.array(v))
+        for k in _EPISODE_ARRAYS:
+            setattr(self, k, np.array(state[k]))
+        self.infractions = [[Infraction(kind, step, time, tuple(where), detail)
+                             for kind, step, time, where, detail in per_world] for per_world in state["infractions"]]
+        self._history, self._first = list(np.array(state["history"])), np.array(state["first"])
+        self.random.bit_generator.state = state["random"]
+        self._last_obs = None if state["last_obs"] is None else {k: np.array(v) for k, v in state["last_obs"].items()}
+        return self.observe()  # a diverged world's rows come from the snapshot's last observation
 

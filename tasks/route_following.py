@@ -181,12 +181,14 @@ class RouteTask(base.Task):
         self._times = [0.0]
         self._start_index = start
 
-    def backed_off(self, index: int) -> int:
-        """The dense point `restart_back_off` metres of route before dense point `index` (or the start)."""
+    def backed_off(self, index):
+        """The dense point `restart_back_off` metres of route before dense point `index` (or the start);
+        for an array of points, an array (the warp backend restarts many worlds at once)."""
         if not self.restart_back_off:
             return index
         s = self.route.dense_s
-        return int(np.searchsorted(s, s[index] - self.restart_back_off, side="left"))
+        before = np.searchsorted(s, s[index] - self.restart_back_off, side="left")
+        return int(before) if np.ndim(before) == 0 else before
 
     # -- specs ---------------------------------------------------------------------------------
     def action_spec(self, physics):

@@ -57,18 +57,20 @@ def _actors_note() -> str:
     except UsageError:  # a bad MJDRIVE_MAX_ACTORS is named when the option is used, not in --help
         limit, rule = "?", f"{MAX_ACTORS_ENV} is not a whole number"
     return (f" At most {limit} on this machine ({rule}); {MAX_ACTORS_ENV}=N overrides; not checked with "
-            "--backend ray on a cluster (--ray-address or RAY_ADDRESS), whose CPUs are.")
+            "--backend ray on a cluster (--ray-address or RAY_ADDRESS), whose CPUs are, nor with --backend warp, "
+            "where they are worlds of one batched environment.")
 
 
 def check_actors(values: dict) -> None:
     """`actors` against this machine's limit (mjdrive.actors.local.actor_limit), unless they run on a Ray
-    cluster (--backend ray with --ray-address or RAY_ADDRESS), whose CPUs RayActors checks."""
+    cluster (--backend ray with --ray-address or RAY_ADDRESS), whose CPUs RayActors checks, or as the
+    worlds of --backend warp."""
     if "actors" not in values:
         return
     from mjdrive.actors.local import check_actor_count
 
     cluster = values.get("backend") == "ray" and (values.get("ray_address") or os.environ.get("RAY_ADDRESS"))
-    if not cluster:
+    if not cluster and values.get("backend") != "warp":  # warp's worlds are not processes
         check_actor_count(values["actors"])
 
 

@@ -28,11 +28,18 @@ from mjdrive.sim.world import SUBSTEPS, World
 from mjdrive.utils.errors import StateError, UsageError
 
 
+# what a world's next step reads (MuJoCo's mjSTATE_INTEGRATION less what mjdrive's models lack)
+STATE_FIELDS = ("qpos", "qvel", "act", "qacc_warmstart", "ctrl", "time")
+
+
 def import_warp():
     """(warp, mujoco_warp), or a UsageError that names the extra to install."""
     try:
-        import mujoco_warp
         import warp
+
+        warp.config.quiet = True  # no banner
+        warp.config.log_level = warp.LOG_WARNING  # no line per kernel module loaded (~100 a model)
+        import mujoco_warp
     except ImportError as exc:
         raise UsageError(f"the warp backend needs MuJoCo Warp ({exc}): pip install \"mjdrive[warp]\"") from exc
     return warp, mujoco_warp
@@ -116,6 +123,9 @@ class BatchedWorlds:
             # contact and constraint buffers per world: the defaults from an empty MjData (48, 64) are
             # short of a car against a curb; an overflow drops contacts, so step() refuses to go on
             self.d = self.mjw.put_data(model, mujoco.MjData(model), nworld=self.nworld, nconmax=nconmax, njmax=njmax)
+        # (an empty field, e.g. act without activations, would pickle as a call to bytes(), which the
+        # checkpoint loader refuses)
+        self._state_fields = [k for k in STATE_FIELDS if getattr(self.d, k).size]
 
     # -- state ---------------------------------------------------------------------------------
     def place(self, poses, worlds=None) -> None:
@@ -142,6 +152,30 @@ class BatchedWorlds:
             self.d.qvel.assign(qvel)
             self.mjw.forward(self.m, self.d)
         self.time[index] = 0.0
+
+    def get_state(self) -> dict:
+        """Every world's state as host arrays: what the next step reads (MuJoCo's integration state:
+        positions, velocities, the solver's warm start, controls, warp's clock) and the float64 clock."""
+        state = {k: getattr(self.d, k).numpy().copy() for k in self._state_fields}
+        state["host_time"] = self.time.copy()
+        return state
+
+    def set_state(self, state: dict) -> None:
+        """Put every world back to a get_state() snapshot: the steps that follow are those that followed
+        it (tests/sim/test_batched.py)."""
+        missing = [k for k in (*self._state_fields, "host_time") if k not in state]
+        if missing:
+            raise StateError(f"a BatchedWorlds snapshot lacks {', '.join(missing)}: pass one from get_state()")
+        for k in self._state_fields:
+            have, want = np.shape(state[k]), tuple(getattr(self.d, k).shape)
+            if have != want:
+                raise StateError(f"this snapshot's {k} has shape {have}, these worlds' {want}: restore it into "
+                                 "BatchedWorlds of the same model and nworld")
+        with self.wp.ScopedDevice(self.device):
+            for k in self._state_fields:
+                getattr(self.d, k).assign(np.asarray(state[k], dtype=np.float32))
+            self.mjw.forward(self.m, self.d)  # positions, contacts and sensors of the restored state
+        self.time = np.array(state["host_time"], dtype=np.float64)
 
     def positions(self) -> np.ndarray:
         return self.d.xpos.numpy()[:, self.car_body].astype(np.float64)

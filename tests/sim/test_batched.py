@@ -7,7 +7,7 @@ import mjdrive.tasks
 from mjdrive.data.expert import Expert, ExpertConfig
 from mjdrive.sim import car as car_lib
 from mjdrive.sim.batched import BatchedWorlds, ackermann_batch, check_actions
-from mjdrive.utils.errors import UsageError
+from mjdrive.utils.errors import StateError, UsageError
 
 pytest.importorskip("mujoco_warp", reason='pip install "mjdrive[warp]" (setup.sh installs it)')
 
@@ -87,6 +87,27 @@ def test_worlds_are_independent_and_runs_repeat(expert_drive):
     np.testing.assert_allclose(after[1, :2], start[:2], atol=1e-4)
     with pytest.raises(UsageError, match="distinct indices"):
         worlds.place(np.tile(start, (2, 1)), worlds=[1, 1])
+
+
+def test_a_snapshot_restores_the_steps_that_followed_it(expert_drive):
+    model, start, actions, _ = expert_drive
+    worlds = BatchedWorlds(model, 2, device="cpu")
+    worlds.place(np.array([start, start + [0.0, 10.0, 0.0, 4.0]]))
+    for a in actions[:10]:
+        worlds.step(np.tile(a, (2, 1)))
+    snapshot = worlds.get_state()
+    ahead = []
+    for a in actions[10:25]:
+        worlds.step(np.tile(a, (2, 1)))
+        ahead.append(np.column_stack([worlds.positions(), worlds.forward_speeds(), worlds.times()]))
+    other = BatchedWorlds(model, 2, device="cpu")  # fresh worlds, put back to the snapshot
+    other.set_state(snapshot)
+    for k, a in enumerate(actions[10:25]):
+        other.step(np.tile(a, (2, 1)))
+        again = np.column_stack([other.positions(), other.forward_speeds(), other.times()])
+        np.testing.assert_array_equal(again, ahead[k])
+    with pytest.raises(StateError, match="same model and nworld"):
+        BatchedWorlds(model, 3, device="cpu").set_state(snapshot)
 
 
 def test_the_cameras_see_what_the_rasteriser_sees():

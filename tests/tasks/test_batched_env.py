@@ -7,7 +7,7 @@ import pytest
 
 import mjdrive.tasks
 from mjdrive.data.expert import Expert, ExpertConfig
-from mjdrive.utils.errors import UsageError
+from mjdrive.utils.errors import StateError, UsageError
 
 pytest.importorskip("mujoco_warp", reason='pip install "mjdrive[warp]" (setup.sh installs it)')
 
@@ -117,3 +117,77 @@ def test_gymnasium_make_vec_gives_the_warp_worlds():
     assert (reward[ended] == 0).all() and not (terminated | truncated)[ended].any()
     assert (obs["speed"][ended] == 0).all()  # standing at the route start again
     assert envs.observation_space.contains(obs)
+
+
+def test_training_restarts_follow_the_tasks_rule():
+    env = BatchedRouteEnv("short_route", nworld=48, mode="training", seed=3, restart_back_off=10.0, device="cpu")
+    reference = mjdrive.tasks.load("short_route", seed=0, cameras=False, mode="training", restart_back_off=10.0).task
+    n_dense = env.route.n_dense
+    env.reset()
+    first = env.start_index.copy()
+    assert first.min() >= 0 and first.max() <= n_dense - 2 and len(set(first.tolist())) > 10  # anywhere on the route
+    steer = np.where(np.arange(48) % 2, 1.0, -1.0)  # full lock: every car leaves its lane
+    ended = {}
+    for _ in range(400):  # (a car circling inside a junction leaves the road later)
+        _, _, _, _, now = env.step(np.column_stack([steer, np.full(48, 0.8)]), observe=False)
+        ended.update(now)
+        if env.over.all():
+            break
+    assert env.over.all() and all(e["start_index"] == first[i] for i, e in ended.items())
+    failed = np.array([e["status"].startswith("failed") for e in ended.values()])
+    assert failed.all()
+    mistakes = env.restart_index.copy()
+    assert (mistakes >= first).all()  # the points crossed before the mistake
+    env.reset()
+    again = env.start_index
+    at_mistake = again == reference.backed_off(mistakes)
+    assert 0.75 <= at_mistake.mean() < 1.0  # 90% where it went wrong, less 10 m; the rest anywhere
+    assert (reference.backed_off(mistakes) <= mistakes).all()
+    # a world whose route was completed starts again at the route start
+    env.progress.crossed[5] = n_dense
+    env.over[5], env.ended_by[5] = True, -1
+    env.restart_index[5] = -1
+    env.reset(worlds=[5])
+    assert env.start_index[5] == 0
+
+
+def test_the_privileged_state_is_the_mujoco_tasks():
+    env = mjdrive.tasks.load("short_route", seed=0, cameras=False, privileged=True)
+    expert = Expert(env, ExpertConfig(steer_noise=0.0), seed=0)
+    batched = BatchedRouteEnv("short_route", nworld=1, privileged=True, device="cpu")
+    assert batched.state_spec["privileged"].shape == (3,)
+    ts, obs = env.reset(), batched.reset()
+    for k in range(120):  # through the turn's junction
+        np.testing.assert_allclose(obs["privileged"][0], ts.observation["privileged"], atol=0.05, err_msg=str(k))
+        a = expert.act(ts.observation)
+        ts = env.step(a)
+        obs = batched.step(a[None])[0]
+    assert ts.observation["privileged"][2] == 0.0  # inside the junction: measured on both
+
+
+def test_a_snapshot_restores_every_worlds_episode():
+    def drive(env, steps):
+        out = []
+        for k in range(steps):
+            a = np.column_stack([0.4 * np.sin(k / 5.0 + np.arange(3)), np.full(3, 0.7)])
+            obs, reward, terminated, truncated, ended = env.step(a)
+            out.append((obs["target"].copy(), reward.copy(), terminated | truncated, sorted(ended)))
+            if ended:
+                env.reset(worlds=list(ended))
+        return out
+
+    env = BatchedRouteEnv("short_route", nworld=3, mode="training", seed=1, restart_back_off=5.0, device="cpu")
+    env.reset()
+    drive(env, 30)
+    snapshot = env.get_state()
+    ahead = drive(env, 40)
+    other = BatchedRouteEnv("short_route", nworld=3, mode="training", seed=99, restart_back_off=5.0, device="cpu")
+    obs = other.set_state(snapshot)
+    assert obs["speed"].shape == (3, 1)
+    again = drive(other, 40)
+    assert any(e for *_, e in ahead)  # episodes ended and restarted after the snapshot, drawn as before
+    for (t1, r1, d1, e1), (t2, r2, d2, e2) in zip(ahead, again):
+        np.testing.assert_array_equal(t1, t2)
+        assert (r1 == r2).all() and (d1 == d2).all() and e1 == e2
+    with pytest.raises(StateError, match="same task, nworld"):
+        BatchedRouteEnv("short_route", nworld=2, mode="training", device="cpu").set_state(snapshot)

@@ -67,8 +67,12 @@ class Polyline:
         return slice(lo, max(hi, lo + 1))
 
     def heading_at(self, s: float) -> float:
-        i = int(np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.seg_len) - 1))
-        return float(self.headings[i])
+        return float(self.headings_at(s))
+
+    def headings_at(self, s):
+        """Headings of the segments at arc lengths s (scalar or array), clamped to the ends."""
+        i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.seg_len) - 1)
+        return self.headings[i]
 
     def point_at(self, s):
         """Points at arc lengths s (scalar or array), clamped to the ends."""
