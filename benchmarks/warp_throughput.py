@@ -6,6 +6,9 @@
 (c) warp + cameras  (b), then BatchedCameras.render of the three cameras of every world
 (d) warp task       BatchedRouteEnv.step, state only: (b) and the task's rules over worlds (progress,
                     infractions, observation), ended episodes started again
+(e) learner loop    with --train-nworld: `mjdrive train ppo --preset state` itself for two updates of
+                    --train-steps steps per world (evaluation off), interactions/s of the second, on
+                    --backend warp with N worlds and on --backend local with one actor per core
 
 An env step is one control period (0.1 s) of one world; every figure is env steps per second over
 all worlds, and each is also given as a ratio to (a) with as many actors as this machine has cores.
@@ -13,7 +16,8 @@ Kernels are compiled (or loaded from ~/.cache/warp) before timing. On a GPU (--d
 physics of a control period runs as one captured CUDA graph.
 
 Usage: python benchmarks/warp_throughput.py [--nworld 1 4 16 64 256 1024] [--camera-nworld 1 4 16]
-           [--width 96 --height 54] [--device cpu] [--steps 5] [--out results.json]
+           [--width 96 --height 54] [--device cpu] [--steps 5] [--train-nworld 64 256] [--train-steps 16]
+           [--out results.json]
 """
 
 from __future__ import annotations
@@ -54,6 +58,25 @@ def process_actors(n: int, steps: int, camera_size) -> float:
         return rate(lambda: actors.step(actions_for(rng, n)), steps, n)
 
 
+def learner_rate(backend: str, n: int, steps_per_world: int, device: str | None) -> float:
+    """Interactions/s of the second of two updates of `mjdrive train ppo --preset state` (the learner on
+    the GPU when the worlds are on one)."""
+    import tempfile
+
+    from mjdrive.agents.learner import train
+    from mjdrive.agents.ppo import PPOConfig
+
+    on_gpu = backend == "warp" and str(device or "").startswith("cuda")
+    with tempfile.TemporaryDirectory() as out:
+        config = PPOConfig(preset="state", actors=n, backend=backend, eval_every=0, out=out,
+                           timesteps_per_update=n * steps_per_world, interactions=2 * n * steps_per_world,
+                           minibatch_size=max(64, n * steps_per_world // 32), device="cuda" if on_gpu else "cpu",
+                           warp_device=(device or "") if backend == "warp" else "")
+        train(config, progress=False)
+        with open(f"{out}/log.jsonl") as f:
+            return [json.loads(line) for line in f][-1]["interactions_per_s"]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--nworld", type=int, nargs="+", default=[1, 4, 16, 64, 256, 1024])
@@ -62,6 +85,8 @@ def main():
     ap.add_argument("--height", type=int, default=54)
     ap.add_argument("--device", default=None, help="warp device: cpu, cuda (default: warp's, the first GPU if any)")
     ap.add_argument("--steps", type=int, default=5, help="timed control periods per figure")
+    ap.add_argument("--train-nworld", type=int, nargs="*", default=[], help="(e): world counts of the learner loop")
+    ap.add_argument("--train-steps", type=int, default=16, help="(e): steps per world in each update")
     ap.add_argument("--out", help="also write the results here as JSON")
     args = ap.parse_args()
     for name in ("nworld", "camera_nworld"):
@@ -118,6 +143,13 @@ def main():
         cells = [f"{p:,.1f}" if p else "—", f"{t:,.1f}" if t else "—", f"{t / base['state']:.3f}" if t else "—",
                  f"{c:,.1f}" if c else "—", f"{c / base['cameras']:.3f}" if c else "—"]
         print(f"| {n} | " + " | ".join(cells) + " |")
+    if args.train_nworld:
+        result["learner_local"] = {cores: learner_rate("local", cores, args.train_steps, None)}
+        result["learner_warp"] = {n: learner_rate("warp", n, args.train_steps, args.device) for n in args.train_nworld}
+        print(f"\nthe learner loop (PPO, state only, {args.train_steps} steps per world an update): {cores} process "
+              f"actors {result['learner_local'][cores]:.1f} interactions/s")
+        for n, r in result["learner_warp"].items():
+            print(f"  warp, {n} worlds: {r:.1f} interactions/s ({r / result['learner_local'][cores]:.2f}x)")
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=1)

@@ -107,22 +107,26 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
     Next-step autoreset, as gymnasium's own vector envs: the step after an episode ended returns that
     world's first observation, reward 0, and ignores its action. `info` holds the ended episodes'
     scores (paper_score, route_completion, driving_score, with gymnasium's `_key` masks). Cameras as
-    the single env's (`cameras`, `camera_size`); every episode starts at the route start, in the empty
-    town (docs/warp.md). Other task options are refused, naming the sync vectoriser that takes them."""
+    the single env's (`cameras`, `camera_size`); the empty town (docs/warp.md). In evaluation mode every
+    episode starts at the route start; `mode="training"` restarts them as the tasks' training mode does
+    (`restart_back_off`, `restart_after_completion`; drawn from `reset(seed=...)`), and `privileged`
+    adds the privileged state. Other task options are refused, naming the sync vectoriser that takes them."""
 
     metadata = {"autoreset_mode": gymnasium.vector.AutoresetMode.NEXT_STEP, "render_modes": []}
     SCORES = ("paper_score", "route_completion", "driving_score")
 
     def __init__(self, num_envs: int = 1, task: str = "short_route", cameras: bool = True,
                  camera_size: tuple[int, int] | None = None, protocol: str = "paper", device: str | None = None,
-                 **unsupported):
+                 mode: str = "evaluation", restart_back_off: float = 0.0, restart_after_completion: str = "start",
+                 privileged: bool = False, **unsupported):
         from mjdrive.sim.batched import import_warp
         from mjdrive.sim.sensors import CameraConfig
         from mjdrive.tasks.batched import BatchedRouteEnv
 
         sync = "make_vec(..., vectorization_mode='sync') steps MuJoCo processes with every task option"
         if unsupported:
-            raise UsageError(f"the warp vector env takes num_envs, cameras, camera_size, protocol and device, not "
+            raise UsageError(f"the warp vector env takes num_envs, cameras, camera_size, protocol, device, mode, "
+                             f"restart_back_off, restart_after_completion and privileged, not "
                              f"{', '.join(sorted(unsupported))}; {sync}")
         try:
             import_warp()
@@ -132,7 +136,9 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
             camera_size = (CameraConfig().width, CameraConfig().height)
         camera_size = tuple(camera_size) if cameras else None
         self.num_envs = int(num_envs)
-        self.env = BatchedRouteEnv(task, self.num_envs, camera_size, protocol, device)
+        self.env = BatchedRouteEnv(task, self.num_envs, camera_size, protocol, device, mode=mode,
+                                   restart_back_off=restart_back_off, restart_after_completion=restart_after_completion,
+                                   privileged=privileged)
         single = {k: _space(v) for k, v in self.env.state_spec.items()}
         if camera_size:
             single = {"cameras": spaces.Box(0, 255, (3, camera_size[1], camera_size[0], 3), np.uint8), **single}
@@ -143,8 +149,11 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
 
     def reset(self, *, seed=None, options=None):
-        """Every world at the route start, or those of options["reset_mask"] (the others as they are)."""
+        """New episodes in every world, or in those of options["reset_mask"] (the others as they are); `seed`
+        seeds the training restarts."""
         super().reset(seed=seed)
+        if seed is not None:
+            self.env.random = np.random.default_rng(seed)
         mask = (options or {}).get("reset_mask")
         worlds = None if mask is None else np.asarray(mask, dtype=bool)
         self._autoreset[slice(None) if worlds is None else worlds] = False

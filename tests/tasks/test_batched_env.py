@@ -98,8 +98,9 @@ def test_gymnasium_make_vec_gives_the_warp_worlds():
 
     from mjdrive.gym import MjDriveVectorEnv
 
-    with pytest.raises(UsageError, match="mode.*sync"):  # an option of the MuJoCo tasks only
-        gymnasium.make_vec("mjdrive/ShortRoute-v0", num_envs=2, vectorization_mode="vector_entry_point", mode="training")
+    with pytest.raises(UsageError, match="lighting.*sync"):  # an option of the MuJoCo tasks only
+        gymnasium.make_vec("mjdrive/ShortRoute-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                           lighting="random")
     envs = gymnasium.make_vec("mjdrive/ShortRoute-v0", num_envs=3, vectorization_mode="vector_entry_point",
                               cameras=False, device="cpu")
     assert isinstance(envs, MjDriveVectorEnv) and envs.num_envs == 3
@@ -191,3 +192,17 @@ def test_a_snapshot_restores_every_worlds_episode():
         assert (r1 == r2).all() and (d1 == d2).all() and e1 == e2
     with pytest.raises(StateError, match="same task, nworld"):
         BatchedRouteEnv("short_route", nworld=2, mode="training", device="cpu").set_state(snapshot)
+
+
+def test_gymnasium_make_vec_trains_from_anywhere_on_the_route():
+    import gymnasium
+
+    def starts(seed):
+        envs = gymnasium.make_vec("mjdrive/ShortRoute-v0", num_envs=8, vectorization_mode="vector_entry_point",
+                                  cameras=False, device="cpu", mode="training", restart_back_off=10.0, privileged=True)
+        obs, _ = envs.reset(seed=seed)
+        assert envs.observation_space.contains(obs) and obs["privileged"].shape == (8, 3)
+        return envs.unwrapped.env.start_index.copy()
+
+    a, b = starts(4), starts(4)
+    assert (a == b).all() and len(set(a.tolist())) > 1  # random dense points, the same under a seed
