@@ -61,3 +61,14 @@ def test_the_warp_backend_refuses_what_it_does_not_run(tmp_path):
     assert not (tmp_path / "x").exists()  # refused before any work
     r = _run(["train", "ppo", "--out", str(tmp_path / "y"), "--interactions", "200", "--warp-device", "cpu"])
     assert r.returncode != 0 and "add --backend warp" in r.stderr
+
+
+def test_the_camera_policy_trains_on_warp_frames(tmp_path):
+    out = tmp_path / "fast"
+    r = _run(["train", "ppo", "--preset", "fast", "--backend", "warp", "--warp-device", "cpu", "--actors", "2",
+              "--timesteps-per-update", "20", "--minibatch-size", "10", "--interactions", "20", "--out", str(out),
+              "--no-eval-stochastic"])
+    assert r.returncode == 0, r.stderr
+    ck = load_checkpoint(out / "last.pt")
+    assert ck["camera"]["width"] == 96 and ck["interactions"] == 20
+    assert ck["actors"]["worlds"]["qpos"].shape[0] == 2  # the worlds' snapshot, for the resume
