@@ -127,6 +127,10 @@ def policy_from_checkpoint(data: dict, device="cpu", readout: str | None = None)
 class CheckpointAgent:
     """Agent protocol (setup / reset / act) over a trained policy checkpoint."""
 
+    # with stochastic False it drives the Gaussian's mean: the same observations give the same
+    # actions in every episode (mjdrive evaluate then drives a fixed route once)
+    deterministic = True
+
     def __init__(self, path, device: str = "cpu", readout: str | None = None):
         self.path = Path(path)
         self.data = load_checkpoint(path, device)

@@ -181,6 +181,12 @@ class RouteTask(base.Task):
         self._times = [0.0]
         self._start_index = start
 
+    @property
+    def repeats_exactly(self) -> bool:
+        """Whether every evaluation episode starts from the same state: a fixed route, no traffic and
+        fixed lighting, so a deterministic agent drives the same episode every time."""
+        return self._route_fn is None and self.traffic is None and self.lighting != "random"
+
     def backed_off(self, index):
         """The dense point `restart_back_off` metres of route before dense point `index` (or the start);
         for an array of points, an array (the warp backend restarts many worlds at once)."""

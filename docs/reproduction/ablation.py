@@ -5,8 +5,8 @@
 
 Every run is a plain `mjdrive train` into OUT/ROW/seedS (so it resumes from its last.pt when the
 script is started again, and a finished run is skipped), then `mjdrive evaluate` of its last.pt
-from the route start: 10 deterministic and 10 stochastic episodes. The table (markdown, on
-stdout and in OUT/table.md) gives per row: runs that reached 80 / 80 and the first interaction
+from the route start: 10 stochastic episodes and one deterministic (it would drive the same 10
+times). The table (markdown, on stdout and in OUT/table.md) gives per row: runs that reached 80 / 80 and the first interaction
 count at which each did, the share of later evaluations at 80, the final scores, and wall-clock.
 """
 

@@ -3,7 +3,7 @@
 1. record 10 expert demonstrations (fast preset: 96x54 cameras, steering noise 0.2 executed,
    clean actions as labels);
 2. train BC on them (40 epochs, Adam 3e-4, 70/30 split by episode, best validation checkpoint);
-3. evaluate the expert and BC leaderboard-style from the route start (10 episodes each);
+3. evaluate the expert and BC leaderboard-style from the route start (both deterministic: once each);
 4. write results.json, results.md (the table), demo.rrd (rerun) and trajectories.png.
 
 Each stage reuses what an interrupted earlier run finished: a complete dataset is kept and BC
@@ -55,7 +55,8 @@ def run_demo(out="out/demo", episodes: int = 10, eval_episodes: int = 10, epochs
     print(f"      best validation loss {bc['best_val_loss']:.3f}, {bc['samples_per_s']:.0f} samples/s")
     timings["train_s"] = time.perf_counter() - t
 
-    print(f"[3/4] leaderboard evaluation ({eval_episodes} episodes each, from the route start)", flush=True)
+    print(f"[3/4] leaderboard evaluation from the route start ({eval_episodes} episodes each; a deterministic "
+          "agent drives the fixed route once, the drive they would repeat)", flush=True)
     t = time.perf_counter()
     logger = RerunLogger(rrd=str(out / "demo.rrd"))
     runs = []

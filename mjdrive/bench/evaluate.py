@@ -31,6 +31,11 @@ results.json schema (version 1), every field written:
      | "nocrash" (CARLA's NoCrash: its own tasks, extra episode fields and a "nocrash" section,
      documented in mjdrive/bench/nocrash.py),
      "tasks": [names], "episodes_per_task": int,
+     "run_once": [the tasks driven once: a deterministic agent (one that says so, as mjdrive's
+                  checkpoints and the expert do, without --stochastic) on a task whose episodes all
+                  start from the same state (a fixed route, no traffic, fixed lighting) drives the same
+                  episode every time, so its one episode stands for episodes_per_task; every_episode
+                  (--every-episode) drives them all],
      "complete": bool (false while running or after a failure),
      "error": null (complete runs only) | {agent, task, episode, call, exception, message, log}
               (an incomplete file always has one: the failure, or, while the run goes on, an
@@ -91,6 +96,7 @@ class ExpertAgent:
     name = "expert"
     camera_size = None
     brake = True  # it brakes when the task has the brake action, and drives without it too
+    deterministic = True  # without --stochastic it has no steering noise: the same drive every episode
 
     def setup(self, config):
         from mjdrive.data.expert import ExpertConfig
@@ -545,7 +551,7 @@ def new_results(agent, *, tasks, episodes: int, seed: int, stochastic: bool, pro
             "git_commit": git_commit(), **package_versions(), "stochastic": stochastic, "seed": seed,
             "protocol": protocol,
             "tasks": list(tasks), "episodes_per_task": int(episodes), "complete": False, "error": None,
-            "episodes": [], "global": {}}
+            "episodes": [], "run_once": [], "global": {}}
 
 
 def camera_size_for(agent, logger=None):
@@ -670,7 +676,8 @@ def unfinished_error(agent: str, last_task, last_episode: int, done: int) -> dic
 
 
 def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool = False, logger=None,
-             progress: bool = True, protocol: str = "leaderboard", out=None, resume: bool = False) -> dict:
+             progress: bool = True, protocol: str = "leaderboard", out=None, resume: bool = False,
+             every_episode: bool = False) -> dict:
     """Evaluate from the route start. protocol 'leaderboard' (default) follows CARLA: collisions
     and lane invasions are penalised but the drive goes on; 'paper' ends at the first mistake.
     The paper score (points before the first infraction) is the same under both. (CARLA's
@@ -681,7 +688,9 @@ def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool =
     "error" entry (agent, task, episode, call, exception) and OUT/error.log (the traceback), and
     `resume=True` continues after the finished episodes (same agent and settings only).
     Episode k of a task starts from the same state whether run fresh or resumed; an agent's
-    own random state is not restored."""
+    own random state is not restored. A deterministic agent (`agent.deterministic`, without
+    `stochastic`) drives a task whose episodes repeat exactly (`RouteTask.repeats_exactly`) once,
+    listed in "run_once", unless `every_episode`."""
     import mjdrive.tasks
     from mjdrive.tasks import PROTOCOLS
 
@@ -697,17 +706,23 @@ def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool =
         results = _resume_from(out / "results.json", results)
     done = {(e["task"], e["episode"]) for e in results["episodes"]}
     cam = camera_size_for(agent, logger)
+    once = not (stochastic or every_episode) and getattr(agent, "deterministic", False) is True
 
     def plan():
         for task in tasks:
-            if all((task, j) in done for j in range(episodes)):
+            if all((task, j) in done for j in range(episodes)) or (task, 0) in done and task in results["run_once"]:
                 continue
             kwargs = dict(cameras=cam is not None, camera_size=cam, protocol=protocol)
             if task.startswith("random_route"):  # random_route, random_route_traffic: held-out routes
                 kwargs["split"] = "eval"
             env = mjdrive.tasks.load(task, seed=seed, **kwargs)
             yield Setup(task, {"task": task, "camera_size": cam, "seed": seed, "stochastic": stochastic})
-            for k in range(episodes):
+            n = episodes
+            if once and episodes > 1 and env.task.repeats_exactly:  # the same drive each time: once
+                n = 1
+                if task not in results["run_once"]:
+                    results["run_once"].append(task)
+            for k in range(n):
                 if (task, k) in done:
                     env.reset()  # the next episode starts where a fresh run's would (route draws)
                     continue
@@ -733,4 +748,7 @@ def format_table(results: dict) -> str:
         rc = f"{g['route_completion']['mean']:.1f}±{g['route_completion']['std']:.1f}"
         ds = f"{g['driving_score']['mean']:.1f}±{g['driving_score']['std']:.1f}"
         rows.append(f"{task:{w}s} {g['n_episodes']:8d} {ps:>16s} {rc:>16s} {ds:>16s} {g['infractions_per_km']:7.2f}")
+    if results.get("run_once"):
+        rows.append(f"driven once: {', '.join(results['run_once'])} (a deterministic policy on a fixed route drives "
+                    f"the same episode every time; --every-episode drives all {results['episodes_per_task']})")
     return "\n".join(rows)

@@ -1,9 +1,10 @@
 """`mjdrive reproduce`: the paper's experiment on one route, resumable, with its report.
 
-The protocol is the paper's: one dataset of 10 expert demonstrations; BC on it; GAIL and
-BC-GAIL from scratch on it, each for N seeds. Each agent's final policy is then evaluated from
-the route start under CARLA's leaderboard rules (the paper score is the same under the paper's
-rules): 10 deterministic and 10 stochastic episodes, and, beyond the paper, the 20 held-out
+The protocol is the paper's: one dataset of 10 expert demonstrations (recorded with the paper's
+steering noise 0.01, or DART's 0.2 with --demo-protocol dart); BC on it; GAIL and BC-GAIL from
+scratch on it, each for N seeds. Each agent's final policy is then evaluated from the route start
+under CARLA's leaderboard rules (the paper score is the same under the paper's rules): 10
+stochastic episodes and the deterministic one (which 10 would repeat), and, beyond the paper, the 20 held-out
 random routes (there under the paper's rule, an episode ends at the first mistake, so a lost
 car does not drive on for minutes).
 
@@ -59,19 +60,19 @@ def ensure_dataset(config: ReproduceConfig, timings: Timings) -> Path:
     path = dataset_path(config)
     if path.exists():
         ds = DemoDataset(path)
-        have = (ds.task, (ds.camera_config or {}).get("width"), (ds.camera_config or {}).get("height"), ds.n_episodes)
+        noise = ds.expert_config.get("steer_noise")
+        have = (ds.task, (ds.camera_config or {}).get("width"), (ds.camera_config or {}).get("height"), ds.n_episodes,
+                noise)
         ds.close()
-        want = (config.task, *config.camera_size, config.demonstrations)
+        want = (config.task, *config.camera_size, config.demonstrations, config.demo_noise)
         if have != want:
-            raise DatasetError(f"{path} holds (task, width, height, episodes) {have}, this experiment needs {want}; "
-                               "delete it to record it again, or use another --out")
+            raise DatasetError(f"{path} holds (task, width, height, episodes, steering noise) {have}, this experiment "
+                               f"needs {want}; delete it to record it again, or use another --out")
         print(f"      reusing {path}")
         return path
-    from mjdrive.agents.bc_config import PRESETS
-
     with timings.timed("record"):
         summary = record(config.task, config.demonstrations, path, seed=0, camera_size=config.camera_size,
-                         steer_noise=PRESETS[config.preset]["record_noise"])
+                         steer_noise=config.demo_noise)
     print(f"      {summary['samples']} samples, {summary['size_mb']} MB, {summary['infractions']} infractions")
     return path
 

@@ -15,8 +15,12 @@ TASKS = ("short_route", "long_route")
 METHODS = ("bc", "gail", "bcgail")
 SCHEMA = "mjdrive-reproduction/2"  # 2: a run's "trained" is {"count", "unit"}, its evaluations' folder beside it
 # Fixed across sittings: changing one would mix incomparable runs in one report.
-PLAN_KEYS = ("task", "preset", "actors", "demonstrations", "bc_epochs", "eval_episodes", "generalisation_routes",
-             "timesteps_per_update")
+PLAN_KEYS = ("task", "preset", "actors", "demonstrations", "demo_protocol", "bc_epochs", "eval_episodes",
+             "generalisation_routes", "timesteps_per_update")
+# how the expert's demonstrations are recorded: the steering noise it drives with (the label stays clean)
+DEMO_PROTOCOLS = {"paper": 0.01, "dart": 0.2}
+# plan.json files written before demo_protocol was a setting: their demonstrations had the presets' 0.2
+PLAN_DEFAULTS_BEFORE = {"demo_protocol": "dart"}
 DEFAULT_INTERACTIONS = {"short_route": 200_000, "long_route": 1_500_000}
 
 
@@ -40,6 +44,10 @@ class ReproduceConfig:
     """Torch device of the learners: cpu, cuda or cuda:N."""
     demonstrations: int = 10
     """Expert demonstrations recorded (the paper: 10)."""
+    demo_protocol: str = "paper"
+    """How they are recorded: paper (the expert steers with 0.01·N(0, 1) noise, as the paper's expert drove)
+    or dart (noise 0.2 executed, the clean action as the label: DART, Laskey et al. 2017, which hands BC the
+    recovery data the paper's BC lacked; the protocol of the reports before this setting)."""
     bc_epochs: int = 40
     """BC epochs (the fast preset's 40), each over at most bc_samples_per_epoch samples."""
     bc_samples_per_epoch: int = 5000
@@ -75,6 +83,8 @@ class ReproduceConfig:
         bad = [m for m in self.methods if m not in METHODS]
         if bad or not self.methods or len(set(self.methods)) != len(self.methods):
             raise UsageError(f"methods must be distinct names among {', '.join(METHODS)}, got {list(self.methods)}")
+        if self.demo_protocol not in DEMO_PROTOCOLS:
+            raise UsageError(f"demo_protocol must be one of {', '.join(DEMO_PROTOCOLS)}, got {self.demo_protocol!r}")
         if self.preset not in PRESETS or self.preset == "state":
             raise UsageError(f"preset must be fast or paper, got {self.preset!r}")
         for name in ("seeds", "interactions", "actors", "demonstrations", "bc_epochs", "eval_episodes"):
@@ -84,6 +94,11 @@ class ReproduceConfig:
             raise UsageError("--no-evaluate goes with --no-train (a training sitting evaluates what it trained)")
         if self.generalisation_routes < 0 or self.bc_samples_per_epoch < 0 or self.timesteps_per_update < 0:
             raise UsageError("generalisation_routes, bc_samples_per_epoch and timesteps_per_update must be >= 0")
+
+    @property
+    def demo_noise(self) -> float:
+        """The expert's steering noise while recording (demo_protocol)."""
+        return DEMO_PROTOCOLS[self.demo_protocol]
 
     @property
     def camera_size(self):
@@ -129,7 +144,7 @@ def check_plan(config: ReproduceConfig) -> dict:
     now = {k: getattr(config, k) for k in PLAN_KEYS}
     if path.exists():
         try:
-            old = json.loads(path.read_text())
+            old = {**PLAN_DEFAULTS_BEFORE, **json.loads(path.read_text())}
         except (OSError, json.JSONDecodeError) as exc:
             raise UsageError(f"{path} cannot be read ({exc}); use another --out") from exc
         diff = [f"{k}: {old.get(k)!r} there, {now[k]!r} now" for k in PLAN_KEYS if old.get(k) != now[k]]

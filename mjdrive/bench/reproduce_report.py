@@ -32,6 +32,13 @@ METRICS = ("paper_score", "route_completion", "infraction_penalty", "driving_sco
 
 
 # -- numbers ---------------------------------------------------------------------------------------
+def _demo_protocol(results: dict) -> str:
+    """How the demonstrations were recorded, in words (a results.json from before the setting: dart)."""
+    protocol, noise = results.get("demo_protocol", "dart"), results.get("demo_noise", 0.2)
+    how = "as the paper's expert drove" if protocol == "paper" else "DART: recovery data the paper's BC lacked"
+    return f"{protocol} protocol: the expert steered with {noise:g}·N(0, 1) noise, clean labels; {how}"
+
+
 def _stat(values) -> dict:
     v = np.asarray(list(values), dtype=float)
     return {"mean": round(float(v.mean()), 2), "std": round(float(v.std()), 2), "n": int(len(v))} if len(v) else None
@@ -111,7 +118,8 @@ def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> 
     return {"schema": SCHEMA, "task": config.task, "preset": config.preset,
             "camera_size": list(config.camera_size), "methods": list(config.methods), "seeds": config.seeds,
             "interactions": config.interactions, "actors": config.actors, "device": config.device,
-            "demonstrations": config.demonstrations, "mjdrive_version": mjdrive.__version__,
+            "demonstrations": config.demonstrations, "demo_protocol": config.demo_protocol,
+            "demo_noise": config.demo_noise, "mjdrive_version": mjdrive.__version__,
             "git_commit": git_commit(), "machine": machine, "timings_s": timings,
             "total_time_s": round(time_spent(timings, runs), 1),
             "complete": all(r["finished"] and r["deterministic"] is not None for r in runs),
@@ -217,7 +225,7 @@ def write_report(config, results: dict) -> list[Path]:
              f"({results['camera_size'][0]}x{results['camera_size'][1]} cameras)", "",
              f"mjdrive {results['mjdrive_version']}, commit `{results['git_commit']}`; {m['cpu']}, {m['cores']} cores; "
              f"learner on {results['device']}; {results['actors']} actors; {results['seeds']} seed(s); "
-             f"{results['demonstrations']} expert demonstrations; GAIL / BC-GAIL budget "
+             f"{results['demonstrations']} expert demonstrations ({_demo_protocol(results)}); GAIL / BC-GAIL budget "
              f"{results['interactions']:,} interactions per run; time spent over all sittings "
              f"{results['total_time_s'] / 60:.1f} min.", "",
              *([f"**Interim report**: {sum(r['finished'] for r in results['runs'])} of {len(results['runs'])} runs have "
@@ -225,7 +233,8 @@ def write_report(config, results: dict) -> list[Path]:
                 "evaluated; the tables hold the evaluated ones (– where none is), the curves every run so far. The "
                 "same command continues the experiment.", ""] if not results["complete"] else []),
              "Scores are the paper's (dense points crossed before the first mistake), mean ± std pooled over seeds "
-             "and evaluation episodes of each final policy from the route start; n/r: the paper does not report it.",
+             "and evaluation episodes of each final policy from the route start (a deterministic policy drives a "
+             "fixed route once: its episodes would all be that drive); n/r: the paper does not report it.",
              "", "## The paper's table, and ours", "", *main_table(results), "",
              "## Leaderboard scores (CARLA's rules; the paper reports none)", "", *leaderboard_table(results), "",
              "## Generalisation: the held-out random routes (the paper has none)", "",

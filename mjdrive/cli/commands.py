@@ -124,7 +124,7 @@ def cmd_evaluate(args) -> int:
         else:
             results = evaluate(agent, tasks, episodes=args.episodes or 10, seed=args.seed,
                                stochastic=args.stochastic, logger=logger, protocol=args.protocol, out=out,
-                               resume=args.resume)
+                               resume=args.resume, every_episode=args.every_episode)
     except (AgentCallError, AgentError) as exc:
         n = len(_read_json(results_path).get("episodes", [])) if results_path.exists() else 0
         print(f"mjdrive evaluate: error: {exc}", file=sys.stderr)
@@ -206,6 +206,10 @@ def add_more_subcommands(sub) -> None:
                         "[default: 20, each held-out route once; 40: each under both unseen lightings]")
     p.add_argument("--seed", type=nonneg_int, default=0, help="episode k uses seed SEED+k [default: 0]")
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
+    p.add_argument("--every-episode", action="store_true",
+                   help="drive all --episodes even where one stands for them: without this, a deterministic agent "
+                        "(a checkpoint or the expert, without --stochastic) drives a fixed route with no traffic "
+                        "and fixed lighting once, the same drive it would repeat (results.json run_once)")
     p.add_argument("--protocol", choices=["leaderboard", "paper", "nocrash"], default="leaderboard",
                    help="leaderboard: CARLA rules, drive on after collisions/invasions; paper: end at the first; "
                         "nocrash: CARLA's NoCrash, held-out routes in town02 under unseen lighting with empty, "

@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from mjdrive.bench.reproduce_plan import METHODS, TASKS, ReproduceConfig
+from mjdrive.bench.reproduce_plan import DEMO_PROTOCOLS, METHODS, TASKS, ReproduceConfig
 from mjdrive.cli.config import add_config_arguments, config_from_args, field_docs
 from mjdrive.cli.output import report_written
 
@@ -18,7 +18,7 @@ def add_parser(sub) -> None:
                        description="Run, or continue, the paper's experiment; DIR/report.md holds the result.")
     p.add_argument("task", choices=TASKS, help=field_docs(ReproduceConfig)["task"])
     add_config_arguments(p, ReproduceConfig, skip=("task",),
-                         choices={"methods": METHODS, "preset": ("fast", "paper")})
+                         choices={"methods": METHODS, "preset": ("fast", "paper"), "demo_protocol": tuple(DEMO_PROTOCOLS)})
     p.set_defaults(func=cmd_reproduce)
 
 

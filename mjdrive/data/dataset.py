@@ -572,8 +572,7 @@ class DemoDataset:
         if not isinstance(self.task, str) or not self.task:
             raise self._bad("attribute task", f"is {self.task!r}, not a task name")
         self.camera_config = self._json_attr("camera_config", (dict, type(None)))
-        for key in ("town_spec", "expert_config"):
-            self._json_attr(key, dict)
+        self.town_spec, self.expert_config = (self._json_attr(key, dict) for key in ("town_spec", "expert_config"))
         if camera_config is not None:
             asked = camera_config.to_dict()
             have = self.camera_config

@@ -5,6 +5,8 @@ import textwrap
 
 import pytest
 
+import mjdrive.tasks
+
 from mjdrive.bench.evaluate import AgentError, evaluate, load_agent, write_results
 from mjdrive.bench.leaderboard import leaderboard
 from rrd_read import RERUN, rrd_rows
@@ -34,7 +36,9 @@ def test_expert_scores_the_short_route_fully_and_writes_results(tmp_path):
     for e in results["episodes"]:
         assert e["status"] == "completed" and e["paper_score"] == 80 and e["driving_score"] == 100.0
     g = results["global"]["short_route"]
-    assert g["n_episodes"] == 2 and g["driving_score"]["mean"] == 100.0 and g["infractions_per_km"] == 0.0
+    # the expert without noise on a fixed route drives the same episode every time: once
+    assert results["run_once"] == ["short_route"] and "driven once: short_route" in res.stdout
+    assert g["n_episodes"] == 1 and g["driving_score"]["mean"] == 100.0 and g["infractions_per_km"] == 0.0
     assert (tmp_path / "error_map.png").stat().st_size > 10_000
     # the recording loads and holds what was driven
     verify = subprocess.run([RERUN, "rrd", "verify", str(tmp_path / "ev.rrd")], capture_output=True, text=True)
@@ -103,3 +107,21 @@ def test_view_replays_a_demonstration(tmp_path):
     assert rows["/cameras/agent_64x36/center"] == summary["samples"]
     assert rows["/world/demo_0/car"] == summary["samples"] + 1
     assert cli("view", str(ds), "--episode", "5", "--rrd", str(tmp_path / "x.rrd")).returncode == 2
+
+
+def test_a_deterministic_agent_repeats_its_drive_on_a_fixed_route_and_is_driven_once():
+    from mjdrive.bench.evaluate import ExpertAgent, evaluate
+
+    # (tests/bench/test_evaluate_seeds.py: driven every time, the deterministic expert's episodes are equal)
+    every = evaluate(ExpertAgent(), ["short_route"], episodes=2, progress=False, every_episode=True)
+    once = evaluate(ExpertAgent(), ["short_route"], episodes=2, progress=False)
+    assert every["run_once"] == [] and once["run_once"] == ["short_route"] and len(once["episodes"]) == 1
+    assert once["episodes"][0]["trajectory"] == every["episodes"][1]["trajectory"]
+    assert once["global"]["short_route"]["paper_score"] == every["global"]["short_route"]["paper_score"]
+    # sampled actions, or a task whose episodes differ (random routes), drive every episode
+    noisy = evaluate(ExpertAgent(), ["short_route"], episodes=2, progress=False, stochastic=True)
+    assert noisy["run_once"] == [] and len(noisy["episodes"]) == 2
+    drawn = evaluate(ExpertAgent(), ["random_route"], episodes=2, progress=False)
+    assert drawn["run_once"] == [] and drawn["episodes"][0]["route"] != drawn["episodes"][1]["route"]
+    assert mjdrive.tasks.load("short_route", cameras=False).task.repeats_exactly
+    assert not mjdrive.tasks.load("short_route", cameras=False, lighting="random").task.repeats_exactly

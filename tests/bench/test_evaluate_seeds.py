@@ -16,7 +16,9 @@ def runs(tmp_path_factory):
     out = {}
     for stochastic in (True, False):
         path = tmp_path_factory.mktemp("stoch" if stochastic else "det")
-        evaluate(ExpertAgent(), ["short_route"], episodes=2, seed=3, stochastic=stochastic, progress=False, out=path)
+        # every episode driven, also the deterministic ones that one would stand for (run_once)
+        evaluate(ExpertAgent(), ["short_route"], episodes=2, seed=3, stochastic=stochastic, progress=False, out=path,
+                 every_episode=True)
         out[stochastic] = json.loads((path / "results.json").read_text())
     return out
 

@@ -68,7 +68,8 @@ def test_reproduce_resumes_after_a_kill_and_its_report_matches_its_results(tmp_p
     assert runs["bcgail"]["interactions"] == 800 and runs["bcgail"]["trained"] == {"count": 800, "unit": "interactions"}
     for method in ("bc", "bcgail"):
         s = results["summary"][method]
-        assert s["deterministic"]["paper_score"]["n"] == 2 and s["stochastic"]["paper_score"]["n"] == 2
+        # the deterministic policy drives the fixed route once (results.json run_once), the stochastic one twice
+        assert s["deterministic"]["paper_score"]["n"] == 1 and s["stochastic"]["paper_score"]["n"] == 2
         assert s["generalisation"]["paper_score"]["n"] == 2
         for kind in ("deterministic", "stochastic", "generalisation"):
             ev = json.loads((out / runs[method]["evaluations"] / kind / "results.json")
@@ -123,6 +124,7 @@ def test_sigterm_keeps_the_time_spent_and_leaves_no_partial_file(tmp_path):
     (["reproduce", "short_route", "--out", "{out}", "--device", "tpu"], "tpu"),
     (["reproduce", "short_route", "--out", "{file}"], "is an existing file"),
     (["reproduce", "short_route", "--out", "{out}", "--no-evaluate"], "--no-evaluate goes with --no-train"),
+    (["reproduce", "short_route", "--out", "{out}", "--demo-protocol", "noisy"], "invalid choice: 'noisy'"),
 ])
 def test_bad_reproduce_arguments_are_refused_before_any_work(tmp_path, args, message):
     (tmp_path / "file").write_text("x")
@@ -192,3 +194,22 @@ def test_a_log_cut_by_a_kill_reads_as_the_train_command_repairs_it(tmp_path):
     (run / "log.jsonl").write_text(whole[0][:9] + "\n" + whole[1] + "\n")
     with pytest.raises(ValueError, match=r"log.jsonl line 1 is not JSON"):
         finished_interactions(run)
+
+
+def test_the_demonstration_protocol_is_a_plan_setting_and_older_plans_were_dart(tmp_path):
+    from mjdrive.bench.reproduce_plan import PLAN_KEYS, ReproduceConfig, check_plan
+    from mjdrive.bench.reproduce_report import _demo_protocol
+    from mjdrive.utils.errors import UsageError
+
+    out = tmp_path / "exp"
+    out.mkdir()
+    config = ReproduceConfig(out=str(out)).resolved()
+    assert config.demo_protocol == "paper" and config.demo_noise == 0.01  # the paper's expert
+    older = {k: getattr(config, k) for k in PLAN_KEYS if k != "demo_protocol"}  # a plan.json from before the setting
+    (out / "plan.json").write_text(json.dumps(older))
+    with pytest.raises(UsageError, match="demo_protocol: 'dart' there, 'paper' now"):
+        check_plan(config)
+    dart = ReproduceConfig(out=str(out), demo_protocol="dart").resolved()
+    assert check_plan(dart)["demo_protocol"] == "dart" and dart.demo_noise == 0.2
+    assert "0.2·N(0, 1)" in _demo_protocol({}) and "as the paper's expert drove" in _demo_protocol(
+        {"demo_protocol": "paper", "demo_noise": 0.01})
