@@ -153,7 +153,7 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
         seeds the training restarts."""
         super().reset(seed=seed)
         if seed is not None:
-            self.env.random = np.random.default_rng(seed)
+            self.env.reseed(seed)
         mask = (options or {}).get("reset_mask")
         worlds = None if mask is None else np.asarray(mask, dtype=bool)
         self._autoreset[slice(None) if worlds is None else worlds] = False

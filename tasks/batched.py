@@ -50,20 +50,18 @@ class BatchedRouteEnv:
                  restart_back_off: float = 0.0, restart_after_completion: str = "start", privileged: bool = False):
         import mjdrive.tasks
         from mjdrive.sim.batched import BatchedCameras, BatchedWorlds
-        from mjdrive.tasks.route_following import EVALUATION, PROTOCOLS, TRAINING, TRUNCATIONS
+        from mjdrive.tasks.route_following import PROTOCOLS, TRAINING, TRUNCATIONS
 
         if task not in SUPPORTED:
             raise UsageError(f"the warp backend runs the fixed routes {', '.join(SUPPORTED)}, not {task!r} "
                              "(random routes and traffic are not built on it yet: docs/warp.md)")
         if protocol not in PROTOCOLS:
             raise UsageError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
-        if mode not in (EVALUATION, TRAINING):
-            raise UsageError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
         if restart_after_completion not in ("start", "random"):
             raise UsageError(f"restart_after_completion must be start or random, got {restart_after_completion!r}")
         if not np.isfinite(restart_back_off) or restart_back_off < 0:
             raise UsageError(f"restart_back_off must be a finite number of metres >= 0, got {restart_back_off!r}")
-        # the task as the MuJoCo backend builds it: its model, route, rules and specs
+        # the task as the MuJoCo backend builds it (and checks `mode`): its model, route, rules and specs
         reference = mjdrive.tasks.load(task, seed=0, cameras=False, protocol=protocol, privileged=privileged,
                                        mode=mode, restart_back_off=restart_back_off,
                                        restart_after_completion=restart_after_completion)
@@ -71,7 +69,7 @@ class BatchedRouteEnv:
         self.task_name, self.protocol, self.n, self.mode, self.privileged = task, protocol, int(nworld), mode, privileged
         self.training, self.restart_after_completion = mode == TRAINING, restart_after_completion
         self.backed_off = rt.backed_off  # RouteTask's back-off, which takes arrays of dense points too
-        self.random = np.random.default_rng(seed)  # training starts
+        self.reseed(seed)
         self.route, self.network = rt.route, rt.network
         self.state_spec = reference.observation_spec()  # the state observations' dm_env specs, per world
         self.worlds = BatchedWorlds(reference.physics.model.ptr, nworld, device=device)
@@ -137,6 +135,10 @@ class BatchedRouteEnv:
             del self._history[:oldest]
             self._first -= oldest
         return self.observe() if observe else None
+
+    def reseed(self, seed) -> None:
+        """A new random state for the training starts (RouteTask.reseed, one for all worlds)."""
+        self.random = np.random.default_rng(seed)
 
     def _starts(self, index: np.ndarray) -> np.ndarray:
         """The dense points the episodes of worlds `index` start at (RouteTask.initialize_episode, batched)."""

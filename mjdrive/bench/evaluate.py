@@ -710,7 +710,7 @@ def evaluate(agent, tasks, episodes: int = 10, seed: int = 0, stochastic: bool =
 
     def plan():
         for task in tasks:
-            if all((task, j) in done for j in range(episodes)) or (task, 0) in done and task in results["run_once"]:
+            if all((task, j) in done for j in range(episodes)):
                 continue
             kwargs = dict(cameras=cam is not None, camera_size=cam, protocol=protocol)
             if task.startswith("random_route"):  # random_route, random_route_traffic: held-out routes
