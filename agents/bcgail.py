@@ -35,6 +35,10 @@ class BCGAILConfig(GAILConfig):
     bc_batch: int = 0
     """Expert samples per BC minibatch; 0: the PPO minibatch size."""
 
+    def default_recipe(self) -> str:
+        """Table I on every preset: GAIL's measured recipe is not yet measured with the BC term."""
+        return "paper"
+
     def validate(self):
         super().validate()
         if not 0 <= self.alpha <= 1:

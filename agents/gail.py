@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from mjdrive.agents.ppo import FIRST_VERSION_PPO, PPOConfig
+from mjdrive.agents.ppo import FIRST_VERSION_PPO, LOG_STD_UNBOUNDED, PPOConfig
 from mjdrive.utils.errors import UsageError
 
 REWARD_KINDS = ("softplus", "linear", "sigmoid")
@@ -22,12 +22,27 @@ CRITIC_INPUTS = ("cameras", "state")
 # trains exactly as that version did; the ablation adds the changes back one at a time.
 FIRST_VERSION = dict(
     FIRST_VERSION_PPO, critic_updates=4, critic_batch=0, critic_hidden=512, critic_bound="none", critic_dropout=0.0,
-    critic_ct_weight=0.0, critic_max_grad_norm=0.0, critic_actions="labels", readout="mean")
+    critic_ct_weight=0.0, critic_max_grad_norm=0.0, critic_actions="labels", readout="mean", recipe="paper")
 FIRST_VERSION_ALPHA = dict(alpha=1.0, alpha_half_life=10.0)
 # The authors' critic schedule per route (gail-carla b42f4bb short, 1e4a437 long): epochs over the
 # rollout after a warm-up that starts at `critic_warmup_epochs`; random routes are long.
 CRITIC_PER_TASK = {"short_route": dict(critic_epochs=4, critic_warmup_epochs=20)}
 CRITIC_LONG = dict(critic_epochs=2, critic_warmup_epochs=10)
+# The imitators' PPO and policy settings, named (--recipe); a GAILConfig field left at None takes its
+# recipe's value. paper: the paper's Table I (a fixed std, one hidden layer shared with the value).
+# sb3-annealed: measured here (docs/reproduction/ablation.md, row gail_sb3_std_lr_anneal: 80 / 80 on 3 of 3
+# seeds of state-preset GAIL, where Table I's reached it on none in 400,800 interactions): SB3's PPO
+# settings, a log-std learned from -1 whose bound narrows from -1 to -2 over 100,000 interactions (wide to
+# find the route, narrow to keep it) and the lr annealed to 0 over 151,200 (the policy stops following a
+# critic that still tells it from the expert), with the value on its own hidden layer.
+RECIPES = {
+    "paper": dict(lr=1e-4, epochs=4, minibatch_size=0, clip=0.1, log_std=(-2.0, -3.2), learn_log_std=False,
+                  log_std_max=LOG_STD_UNBOUNDED, log_std_anneal=0, log_std_max_final=LOG_STD_UNBOUNDED, lr_anneal=0,
+                  value_head="shared"),
+    "sb3-annealed": dict(lr=3e-4, epochs=10, minibatch_size=64, clip=0.2, log_std=(-1.0, -1.0), learn_log_std=True,
+                         log_std_max=-1.0, log_std_anneal=100_000, log_std_max_final=-2.0, lr_anneal=151_200,
+                         value_head="separate"),
+}
 
 
 @dataclasses.dataclass
@@ -42,20 +57,37 @@ class GAILConfig(PPOConfig):
     """Adam learning rate of the critic (the authors' code)."""
     critic_betas: tuple[float, float] = (0.9, 0.99)
     """Adam betas of the critic (the authors' code)."""
-    lr: float = 1e-4
-    """Adam learning rate of the policy (Table I)."""
-    epochs: int = 4
-    """PPO epochs over each rollout (Table I)."""
-    minibatch_size: int = 0
-    """Samples per gradient step; 0: Table I's 300 (short) / 900 (long)."""
-    clip: float = 0.1
-    """Clipping range of the probability ratio (Table I)."""
-    log_std: tuple[float, float] = (-2.0, -3.2)
-    """Fixed log-std of the Gaussian policy: steer, throttle (the paper)."""
-    learn_log_std: bool = False
-    """Learn the log-std by gradient (off: the paper's fixed one)."""
-    value_head: str = "shared"
-    """shared: the paper's network (one hidden layer, linear value head); separate: the value has its own."""
+    recipe: str = ""
+    """The PPO and policy settings that the options whose default is none take (RECIPES): paper (Table I) or
+    sb3-annealed (measured here, docs/reproduction/ablation.md); empty: sb3-annealed with --preset state, where
+    it drove the short route 80 / 80 on 3 of 3 seeds and Table I's on none, paper with the cameras (not yet
+    measured there)."""
+    lr: float | None = None
+    """Adam learning rate of the policy; none: the recipe's (paper: Table I's 1e-4; sb3-annealed: 3e-4)."""
+    epochs: int | None = None
+    """PPO epochs over each rollout; none: the recipe's (paper: Table I's 4; sb3-annealed: 10)."""
+    minibatch_size: int | None = None
+    """Samples per gradient step; none: the recipe's (paper: 0, Table I's 300 (short) / 900 (long); sb3-annealed: 64)."""
+    clip: float | None = None
+    """Clipping range of the probability ratio; none: the recipe's (paper: Table I's 0.1; sb3-annealed: 0.2)."""
+    log_std: tuple[float, float] | None = None
+    """Log-std of the Gaussian policy, steer and throttle (its start when learned); none: the recipe's (paper:
+    the paper's fixed -2, -3.2; sb3-annealed: -1, -1)."""
+    learn_log_std: bool | None = None
+    """Learn the log-std by gradient; none: the recipe's (paper: off, the paper's fixed one; sb3-annealed: on)."""
+    log_std_max: float | None = None
+    """Upper bound of a learned log-std (see PPO's); none: the recipe's (paper: 2, unbounded; sb3-annealed: -1)."""
+    log_std_anneal: int | None = None
+    """Interactions over which the bound moves to --log-std-max-final; none: the recipe's (paper: 0;
+    sb3-annealed: 100,000)."""
+    log_std_max_final: float | None = None
+    """The log-std bound after --log-std-anneal; none: the recipe's (paper: 2; sb3-annealed: -2)."""
+    lr_anneal: int | None = None
+    """Interactions over which the lr falls linearly to 0; none: the recipe's (paper: 0, constant;
+    sb3-annealed: 151,200, its measured budget: a longer run stops learning there)."""
+    value_head: str | None = None
+    """shared: the paper's network (one hidden layer, linear value head); separate: the value has its own; none:
+    the recipe's (paper: shared; sb3-annealed: separate)."""
     readout: str = "expected"
     """What the deterministic policy drives: expected, E[clip(N(mean, std))], the mean of what the car
     executes (a GAIL policy slows for the turn by putting its throttle mean at 0 and driving on its
@@ -128,8 +160,20 @@ class GAILConfig(PPOConfig):
             raise UsageError("the consistency term compares two dropout passes: set --critic-dropout > 0 or "
                              "--critic-ct-weight 0")
 
+    def default_recipe(self) -> str:
+        """The recipe of an empty --recipe: the measured one for the state preset."""
+        return "sb3-annealed" if self.preset == "state" else "paper"
+
+    def with_recipe(self) -> "GAILConfig":
+        """A copy with --recipe named and every field left at none set from it."""
+        name = self.recipe or self.default_recipe()
+        if name not in RECIPES:
+            raise UsageError(f"recipe must be one of {', '.join(RECIPES)}, got {name!r}")
+        return dataclasses.replace(self, recipe=name, **{k: v for k, v in RECIPES[name].items()
+                                                         if getattr(self, k) is None})
+
     def resolved(self):
-        out = super().resolved()
+        out = super(GAILConfig, self.with_recipe()).resolved()
         per_task = CRITIC_PER_TASK.get(out.task, CRITIC_LONG)
         out.critic_batch = out.critic_batch or out.minibatch_size
         out.critic_epochs = out.critic_epochs or per_task["critic_epochs"]

@@ -78,11 +78,11 @@ from mjdrive.utils.errors import MjdriveError, UsageError
 # resumes there: the dataset's content is checked by its fingerprint instead.
 RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_cpus", "actor_gpus", "warp_device", "out",
                      "dataset", "readout",  # readout: what evaluations drive, not how the policy learns
-                     "threads", "inference_threads")  # where it runs (float sums may differ in their last bits)
+                     "threads", "inference_threads", "stop_score")  # where it runs (float sums may differ in their last bits)
 # settings added after checkpoints were written, with the value under which those trained
 ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED, "critic_input": "cameras", "threads": 0, "inference_threads": 0,
                "overlap": False, "log_std_anneal": 0, "log_std_max_final": LOG_STD_UNBOUNDED, "lr_anneal": 0,
-               "warp_device": ""}
+               "warp_device": "", "stop_score": 0.0, "recipe": "paper"}
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
@@ -487,7 +487,7 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                 save_checkpoint(last, payload())  # a failure before the first update resumes from here
             pending = None  # --overlap: the next rollout, being collected
             held.enter_context(torch_threads(n_update_threads))  # the main thread's, set back when the run ends
-            while interactions < config.interactions:
+            while interactions < config.interactions and not _reached(config, evals):
                 t0 = time.perf_counter()
                 if pending is not None:
                     rollout, obs = pending.result()
@@ -591,6 +591,11 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
     return {"updates": updates, "interactions": interactions, "best_eval": best, "wall_time": wall,
             "last": str(last), "best": str(out / "best.pt"), "log": str(out / "log.jsonl"),
             "curve": str(out / "curve.png"), "rrd": str(out / "train.rrd")}
+
+
+def _reached(config: PPOConfig, evals: list) -> bool:
+    """Whether the last deterministic evaluation met --stop-score."""
+    return bool(config.stop_score and evals and evals[-1]["paper_score"] >= config.stop_score)
 
 
 def _eval_entry(evaluation: dict, updates: int, interactions: int) -> dict:

@@ -136,6 +136,10 @@ class PPOConfig:
     eval_stochastic: bool = True
     """At each evaluation also drive one episode of the stochastic policy from the route start (the
     top panels of the paper's figures 5 and 6)."""
+    stop_score: float = 0.0
+    """End the run at the first deterministic evaluation scoring at least this (as SB3's
+    StopTrainingOnRewardThreshold; 80: the short route's maximum under the paper's protocol); 0: train
+    every --interactions. Stopped, last.pt resumes it with a lower --stop-score or 0."""
     eval_protocol: str = "paper"
     """paper: the evaluation episode ends at the first mistake; leaderboard: CARLA's rules."""
     actor_timeout: float = 120.0
@@ -220,7 +224,9 @@ class PPOConfig:
                               ("restart_after_completion", COMPLETION_RESTARTS)):
             if getattr(self, name) not in allowed:
                 raise UsageError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
-        for name in ("value_clip", "restart_back_off"):
+        if self.stop_score and not self.eval_every:
+            raise UsageError("--stop-score ends the run at an evaluation: set --eval-every >= 1")
+        for name in ("value_clip", "restart_back_off", "stop_score"):
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0:
                 raise UsageError(f"{name} must be a finite number >= 0, got {v}")

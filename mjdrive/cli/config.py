@@ -14,6 +14,7 @@ import ast
 import dataclasses
 import inspect
 import os
+import types
 import typing
 
 from mjdrive.cli.arg_types import finite_float, nonneg_int
@@ -87,7 +88,7 @@ def add_config_arguments(parser, cls, required=("out",), choices: dict | None = 
         if f.name in skip:
             continue
         flag = "--" + f.name.replace("_", "-")
-        kind = hints[f.name]
+        kind = _without_none(hints[f.name])
         default, shown = defaults.get(f.name, (f.default, None))
         shown = show_default(default) if shown is None else shown
         help_text = docs.get(f.name, "") + (_actors_note() if f.name == "actors" else "")
@@ -102,6 +103,15 @@ def add_config_arguments(parser, cls, required=("out",), choices: dict | None = 
         else:
             number = types.get(f.name) or {int: nonneg_int, float: finite_float}.get(kind, str)
             parser.add_argument(flag, type=number, choices=choices.get(f.name), **kw)
+
+
+def _without_none(hint):
+    """X of `X | None` (a field whose none a config resolves later, e.g. from a recipe); else the hint."""
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in args:
+        rest = [a for a in args if a is not type(None)]
+        return rest[0] if len(rest) == 1 else hint
+    return hint
 
 
 def config_from_args(cls, args, **override):

@@ -1,7 +1,8 @@
 """`mjdrive train ppo|gail|bcgail`: the reinforcement and adversarial imitation learners.
 
 The options are generated from the learners' config dataclasses: one flag per field, its help
-line from the field's docstring, its default from the dataclass (the paper's Table I). The
+line from the field's docstring, its default from the dataclass (the paper's Table I, or the
+imitators' --recipe). The
 configs are torch-free, so `mjdrive --help` does not import torch.
 """
 
@@ -13,6 +14,12 @@ from mjdrive.utils import atomic
 from mjdrive.cli.config import add_config_arguments, config_from_args
 from mjdrive.cli.output import report_written
 
+DEFAULTS = {  # where the defaults come from, for each learner's --help
+    "ppo": "Defaults: SB3's PPO settings where Table I's did not learn (each option says which).",
+    "gail": "Defaults: the paper's Table I with the cameras; with --preset state the recipe measured here "
+            "(--recipe sb3-annealed).",
+    "bcgail": "Defaults: the paper's Table I and the authors' alpha.",
+}
 HELP = {
     "ppo": "PPO on the task's dense reward (points crossed): a baseline and a check of PPO",
     "gail": "GAIL: PPO on the reward of a Wasserstein critic trained against the demonstrations",
@@ -30,7 +37,7 @@ def _configs() -> dict:
 
 
 def _choices() -> dict:
-    from mjdrive.agents.gail import CRITIC_ACTIONS, CRITIC_BOUNDS, CRITIC_INPUTS, REWARD_KINDS
+    from mjdrive.agents.gail import CRITIC_ACTIONS, CRITIC_BOUNDS, CRITIC_INPUTS, RECIPES, REWARD_KINDS
     from mjdrive.agents.options import READOUTS, TARGET_ENCODINGS, VALUE_HEADS
     from mjdrive.agents.ppo import ADVANTAGE_NORMS, BACKENDS, COMPLETION_RESTARTS, EVAL_PROTOCOLS, PRESETS
     from mjdrive.tasks import TASK_NAMES
@@ -39,7 +46,8 @@ def _choices() -> dict:
             "critic_bound": CRITIC_BOUNDS, "critic_actions": CRITIC_ACTIONS,
             "critic_input": CRITIC_INPUTS, "target_encoding": TARGET_ENCODINGS,
             "value_head": VALUE_HEADS, "advantage_norm": ADVANTAGE_NORMS,
-            "restart_after_completion": COMPLETION_RESTARTS, "readout": READOUTS, "backend": BACKENDS}
+            "restart_after_completion": COMPLETION_RESTARTS, "readout": READOUTS, "backend": BACKENDS,
+            "recipe": tuple(RECIPES)}
 
 
 def check_demonstrations(config, allow_other_task: bool) -> None:
@@ -76,7 +84,7 @@ def cmd_train_rl(args) -> int:
 def add_rl_parsers(algo) -> None:
     """Add the ppo, gail and bcgail parsers under `mjdrive train`."""
     for name, cls in _configs().items():
-        p = algo.add_parser(name, help=HELP[name], description=HELP[name] + ". Defaults: the paper's Table I.")
+        p = algo.add_parser(name, help=HELP[name], description=f"{HELP[name]}. {DEFAULTS[name]}")
         add_config_arguments(p, cls, choices=_choices())
         if name in IMITATORS:
             p.add_argument("--allow-other-task", action="store_true",
