@@ -3,7 +3,8 @@
     python docs/reproduction/ablation.py --out runs/ablation --dataset data/short_state.h5 \
         --preset state --seeds 0 1 2 --interactions 150000 [--rows gail_first gail ...]
 
-Every run is a plain `mjdrive train` into OUT/ROW/seedS (so it resumes from its last.pt when the
+A GAIL or BC-GAIL row's flags change Table I's PPO (`--recipe paper`, added unless the row names
+a recipe). Every run is a plain `mjdrive train` into OUT/ROW/seedS (so it resumes from its last.pt when the
 script is started again, and a finished run is skipped), then `mjdrive evaluate` of its last.pt
 from the route start: 10 stochastic episodes and one deterministic (it would drive the same 10
 times). The table (markdown, on stdout and in OUT/table.md) gives per row: runs that reached 80 / 80 and the first interaction
@@ -66,6 +67,8 @@ ROWS = {
     "gail_sb3_fixed": ("gail", ["--log-std", "-2", "-2", "--lr", "3e-4", "--epochs", "10", "--minibatch-size", "64",
                                 "--clip", "0.2", "--value-head", "separate"]),
     "ppo": ("ppo", []),
+    # GAIL's default with --preset state since session 17: the row above as one option
+    "gail_sb3_annealed": ("gail", ["--recipe", "sb3-annealed"]),
     "ppo_sb3": ("ppo", ["--log-std", "0", "0", "--lr", "3e-4", "--epochs", "10", "--minibatch-size", "64",
                         "--clip", "0.2"]),
 }
@@ -82,6 +85,8 @@ def run_one(row: str, seed: int, args) -> dict:
     log = [json.loads(x) for x in log_path.read_text().splitlines()] if log_path.exists() else []
     if not log or log[-1]["interactions"] < args.interactions:
         data = [] if algorithm == "ppo" else ["--dataset", args.dataset]
+        if algorithm != "ppo" and "--recipe" not in flags:  # the rows' flags are changes to Table I's PPO
+            data += ["--recipe", "paper"]
         r = mjdrive("train", algorithm, "--task", "short_route", "--preset", args.preset, "--actors", str(args.actors),
                     "--seed", str(seed), "--out", str(out), "--interactions", str(args.interactions),
                     "--no-eval-stochastic", *data, *flags)

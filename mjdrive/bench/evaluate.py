@@ -188,7 +188,7 @@ def _agent_from_file(path: Path):
 
 
 # -- agent files in a process of their own -------------------------------------------------------
-AGENT_ATTRIBUTES = ("name", "camera_size", "brake")  # the optional attributes the evaluator reads
+AGENT_ATTRIBUTES = ("name", "camera_size", "brake", "deterministic")  # the optional attributes the evaluator reads
 
 
 def _die_with_parent() -> None:

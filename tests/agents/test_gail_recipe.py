@@ -212,7 +212,7 @@ def test_a_run_logs_what_explains_its_curve(tmp_path, noisy_demos):
 
     from mjdrive.agents.learner import train
 
-    config = GAILConfig(out=str(tmp_path), dataset=str(noisy_demos), preset="state", actors=2,
+    config = GAILConfig(out=str(tmp_path), dataset=str(noisy_demos), preset="state", actors=2, recipe="paper",
                         timesteps_per_update=200, minibatch_size=100, hidden=32, critic_hidden=32, critic_batch=32,
                         critic_warmup_updates=3, critic_warmup_epochs=6, critic_epochs=2, interactions=800,
                         eval_stochastic=False)
@@ -231,6 +231,56 @@ def test_a_run_logs_what_explains_its_curve(tmp_path, noisy_demos):
     assert Image.open(tmp_path / "curve.png").size[1] > 600  # two panels: scores, then the diagnostics
 
 
+def test_state_preset_gail_takes_the_measured_recipe_and_the_cameras_table_one():
+    from mjdrive.agents.gail import FIRST_VERSION, RECIPES
+    from mjdrive.agents.ppo import LOG_STD_UNBOUNDED
+
+    state = GAILConfig(dataset="x", preset="state").resolved()
+    assert state.recipe == "sb3-annealed"
+    assert {k: getattr(state, k) for k in RECIPES["sb3-annealed"]} == RECIPES["sb3-annealed"]
+    fast = GAILConfig(dataset="x", preset="fast").resolved()
+    assert (fast.recipe, fast.lr, fast.epochs, fast.minibatch_size, fast.clip, fast.log_std, fast.learn_log_std,
+            fast.value_head, fast.lr_anneal) == ("paper", 1e-4, 4, 300, 0.1, (-2.0, -3.2), False, "shared", 0)
+    # an option given wins over its recipe; the others still come from the recipe
+    mixed = GAILConfig(dataset="x", preset="state", lr=1e-4, learn_log_std=False).resolved()
+    assert (mixed.lr, mixed.learn_log_std, mixed.epochs, mixed.log_std_anneal) == (1e-4, False, 10, 100_000)
+    paper = GAILConfig(dataset="x", preset="state", recipe="paper").resolved()
+    assert (paper.lr, paper.value_head, paper.log_std_max) == (1e-4, "shared", LOG_STD_UNBOUNDED)
+    assert BCGAILConfig(dataset="x", preset="state").resolved().recipe == "paper"  # not measured with BC
+    first = GAILConfig(dataset="x", preset="state", **FIRST_VERSION).resolved()  # the first version stays itself
+    assert (first.recipe, first.log_std_max, first.log_std_anneal, first.lr_anneal) == ("paper", LOG_STD_UNBOUNDED, 0, 0)
+    with pytest.raises(UsageError, match="recipe must be one of paper, sb3-annealed, got 'sb3'"):
+        GAILConfig(dataset="x", recipe="sb3").resolved()
+
+
+def test_a_state_run_from_before_the_recipe_resumes_under_table_one_only():
+    from mjdrive.agents.learner import _check_resume, _config_dict
+
+    old = _config_dict(GAILConfig(out="r", dataset="d.h5", preset="state", recipe="paper").resolved())
+    del old["recipe"]  # written before the option: state-preset GAIL trained on Table I
+    ck = {"config": old, "dataset_fingerprint": "f"}
+    _check_resume(ck, GAILConfig(out="r", dataset="d.h5", preset="state", recipe="paper").resolved(), "f")
+    with pytest.raises(UsageError, match="recipe"):
+        _check_resume(ck, GAILConfig(out="r", dataset="d.h5", preset="state").resolved(), "f")
+
+
+def test_stop_score_ends_the_run_at_its_first_evaluation_that_meets_it_and_a_resume_goes_on(tmp_path):
+    import json
+
+    from mjdrive.agents.learner import train
+
+    config = dict(out=str(tmp_path), preset="state", actors=2, timesteps_per_update=200, hidden=32,
+                  interactions=1200, eval_stochastic=False)
+    summary = train(PPOConfig(**config, stop_score=1.0), progress=False)
+    log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    scores = [e["eval_score"] for e in log]
+    assert scores[-1] >= 1.0 and all(s < 1.0 for s in scores[:-1]) and summary["interactions"] < 1200, scores
+    with pytest.raises(UsageError, match="--eval-every"):
+        PPOConfig(stop_score=80.0, eval_every=0).resolved()
+    summary = train(PPOConfig(**config), progress=False)  # the same run, resumed without the stop
+    assert summary["interactions"] == 1200 and summary["updates"] == 6
+
+
 @pytest.mark.parametrize("algorithm", ["ppo", "gail", "bcgail"])
 def test_train_help_lists_the_recipe_options(algorithm):
     import subprocess
@@ -240,7 +290,7 @@ def test_train_help_lists_the_recipe_options(algorithm):
                        text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "--restart-back-off" in r.stdout and "{log,linear}" in r.stdout
-    assert ("--critic-epochs" in r.stdout) == (algorithm != "ppo")
+    assert ("--critic-epochs" in r.stdout) == ("--recipe {paper,sb3-annealed}" in r.stdout) == (algorithm != "ppo")
     bad = subprocess.run([sys.executable, "-m", "mjdrive.cli", "train", algorithm, "--out", "/tmp/x",
                           "--value-head", "both"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "invalid choice: 'both'" in bad.stderr
@@ -270,7 +320,7 @@ def test_a_policy_whose_throttle_mean_sits_at_zero_drives_under_the_expected_rea
     with torch.no_grad():
         net.fc[2].weight.zero_()
         net.fc[2].bias.copy_(torch.tensor([0.0, -30.0, 0.0]))  # steer 0, throttle sigmoid(-30) ~ 0, value
-    config = dict(GAILConfig(dataset="x", preset="state", hidden=16, log_std=(-2.0, -2.0)).resolved().__dict__)
+    config = dict(GAILConfig(dataset="x", preset="state", recipe="paper", hidden=16, log_std=(-2.0, -2.0)).resolved().__dict__)
     assert config["readout"] == "expected"
     save_checkpoint(tmp_path / "p.pt", {"kind": "gail", "config": config, "camera": None, "policy": net.state_dict()})
     old = {k: v for k, v in config.items() if k != "readout"}

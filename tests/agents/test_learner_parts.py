@@ -185,7 +185,7 @@ def test_a_run_resumes_from_another_folder_but_not_with_other_settings_or_data()
 def test_a_bounded_learned_log_std_shrinks_but_never_grows_past_its_bound():
     from mjdrive.agents.learner import make_policy
 
-    config = GAILConfig(learn_log_std=True, log_std=(0.0, -3.0), log_std_max=-1.0)
+    config = GAILConfig(learn_log_std=True, log_std=(0.0, -3.0), log_std_max=-1.0).with_recipe()
     policy = make_policy(config, None, None)
     assert policy.log_std.tolist() == [-1.0, -3.0]  # a start above the bound starts at it
     optimizer = torch.optim.Adam([policy.log_std], lr=0.1)
@@ -197,7 +197,7 @@ def test_a_bounded_learned_log_std_shrinks_but_never_grows_past_its_bound():
             policy.bound_log_std(config.log_std_max)
             assert policy.log_std.max().item() <= -1.0
     assert policy.log_std.max().item() < -1.5  # narrowing is free
-    fixed = make_policy(GAILConfig(log_std=(0.0, 0.0), log_std_max=-1.0), None, None)
+    fixed = make_policy(GAILConfig(log_std=(0.0, 0.0), log_std_max=-1.0).with_recipe(), None, None)
     assert fixed.log_std.tolist() == [0.0, 0.0]  # the paper's fixed std is not a learned one: left alone
     with pytest.raises(UsageError, match="log_std_max"):
         GAILConfig(log_std_max=float("nan")).resolved()

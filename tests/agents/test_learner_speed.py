@@ -82,8 +82,8 @@ def test_the_state_critic_learns_to_tell_the_expert_from_a_fresh_policy_on_held_
     from mjdrive.agents.learner import critic_estimate, critic_update, make_policy
     from mjdrive.agents.rollout import collect
 
-    config = GAILConfig(dataset=str(demos), preset="state", actors=2, timesteps_per_update=1200, critic_input="state",
-                        critic_warmup_updates=0, critic_epochs=10).resolved()
+    config = GAILConfig(dataset=str(demos), preset="state", recipe="paper", actors=2, timesteps_per_update=1200,
+                        critic_input="state", critic_warmup_updates=0, critic_epochs=10).resolved()
     torch.manual_seed(0)
     policy = make_policy(config, None, None)
     with Actors(actor_specs(config)[0]) as actors:

@@ -59,6 +59,18 @@ def test_state_bcgail_with_the_authors_recipe_drives_the_short_route(tmp_path, s
 
 
 @pytest.mark.slow
+def test_state_gail_from_scratch_with_its_defaults_drives_the_short_route(tmp_path, state_demos):
+    """GAIL from scratch, state preset, 2 actors, every default: the sb3-annealed recipe that --preset state
+    takes (docs/reproduction/ablation.md). Measured here (AMD EPYC), its deterministic evaluation first drove
+    80 / 80 at STATE_GAIL_FIRST[seed] interactions on seeds 0, 1 and 2; the budget is the largest of them,
+    and the run ends at its first 80 (--stop-score), so the test costs this seed's first."""
+    config = GAILConfig(out=str(tmp_path), dataset=str(state_demos), preset="state", actors=2, seed=STATE_GAIL_SEED,
+                        interactions=STATE_GAIL_BUDGET, eval_stochastic=False, stop_score=80)
+    summary = train(config, progress=False)
+    assert summary["best_eval"] == 80, [e["eval_score"] for e in _log(tmp_path)]
+
+
+@pytest.mark.slow
 def test_state_ppo_alone_drives_the_short_route(tmp_path):
     """PPO alone on the dense reward with its defaults (SB3's settings, a log-std learned from 0),
     state preset, 2 actors. Measured here: first 80 / 80 at STATE_PPO_FIRST[seed] interactions."""

@@ -104,6 +104,16 @@ def test_an_action_of_the_wrong_size_is_refused_with_what_the_task_takes(tmp_pat
 
 # -- 2. agents that hang or end their process ------------------------------------------------------
 
+def test_an_agent_file_that_says_it_is_deterministic_is_driven_once_on_a_fixed_route(tmp_path):
+    plain = agent_file(tmp_path, "return [0.0, 0.6]")
+    said = tmp_path / "said.py"
+    said.write_text(plain.read_text().replace('    name = "probe"', '    name = "probe"\n    deterministic = True'))
+    once = evaluate(load_agent(said), ["short_route"], episodes=2, progress=False)
+    every = evaluate(load_agent(plain), ["short_route"], episodes=2, progress=False)
+    assert once["run_once"] == ["short_route"] and len(once["episodes"]) == 1
+    assert every["run_once"] == [] and len(every["episodes"]) == 2
+
+
 def test_an_act_that_hangs_times_out_names_the_call_and_its_process_is_stopped(tmp_path):
     agent = load_agent(str(agent_file(tmp_path, "time.sleep(3600)")), act_timeout=1.5)
     pid = agent.pid
