@@ -119,8 +119,11 @@ def test_gail_from_scratch_critic_learns_to_tell_the_expert_from_the_policy(tmp_
 
 # first 80 / 80 of the deterministic evaluation, seeds 0, 1, 2 (docs/reproduction/ablation.md)
 STATE_BCGAIL_FIRST = (100_800, 115_200, 120_000)
+STATE_GAIL_FIRST = (62_400, 74_400, 81_600)  # the sb3-annealed recipe, session 17, AMD EPYC
 STATE_PPO_FIRST = (69_600, 110_400, 45_600)  # seed 2 on the AMD EPYC, seeds 0 and 1 on the Xeon
 STATE_BCGAIL_BUDGET = 110_400
 STATE_PPO_BUDGET = 72_000
+STATE_GAIL_BUDGET = max(STATE_GAIL_FIRST)
+STATE_GAIL_SEED = 0  # the cheapest of the three (the run stops at its first 80)
 BCGAIL_BUDGET = 24_000
 GAIL_BUDGET = 12_000
