@@ -589,6 +589,7 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
     if log:
         plot_curve(log, out / "curve.png", title, evals[-1]["paper_score_max"] if evals else None)
     return {"updates": updates, "interactions": interactions, "best_eval": best, "wall_time": wall,
+            "stopped_at_score": _reached(config, evals) and interactions < config.interactions,
             "last": str(last), "best": str(out / "best.pt"), "log": str(out / "log.jsonl"),
             "curve": str(out / "curve.png"), "rrd": str(out / "train.rrd")}
 

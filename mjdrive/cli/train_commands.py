@@ -77,7 +77,8 @@ def cmd_train_rl(args) -> int:
     if config.eval_every and summary["updates"] >= config.eval_every:
         promised += [out / "best.pt", out / "curve.png", out / "train.rrd"]
     print(f"{summary['updates']} updates, {summary['interactions']} interactions in {summary['wall_time'] / 60:.1f} min; "
-          f"best deterministic evaluation {summary['best_eval']}")
+          f"best deterministic evaluation {summary['best_eval']}"
+          + (f" (stopped there: --stop-score {config.stop_score:g})" if summary["stopped_at_score"] else ""))
     return report_written(promised)
 
 

@@ -275,10 +275,11 @@ def test_stop_score_ends_the_run_at_its_first_evaluation_that_meets_it_and_a_res
     log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
     scores = [e["eval_score"] for e in log]
     assert scores[-1] >= 1.0 and all(s < 1.0 for s in scores[:-1]) and summary["interactions"] < 1200, scores
+    assert summary["stopped_at_score"]
     with pytest.raises(UsageError, match="--eval-every"):
         PPOConfig(stop_score=80.0, eval_every=0).resolved()
     summary = train(PPOConfig(**config), progress=False)  # the same run, resumed without the stop
-    assert summary["interactions"] == 1200 and summary["updates"] == 6
+    assert summary["interactions"] == 1200 and summary["updates"] == 6 and not summary["stopped_at_score"]
 
 
 @pytest.mark.parametrize("algorithm", ["ppo", "gail", "bcgail"])
