@@ -32,9 +32,15 @@ METRICS = ("paper_score", "route_completion", "infraction_penalty", "driving_sco
 
 
 # -- numbers ---------------------------------------------------------------------------------------
+def demo_protocol_of(results: dict) -> tuple[str, float]:
+    """The protocol and steering noise the demonstrations were recorded with (a results.json from
+    before the setting: dart, 0.2)."""
+    return results.get("demo_protocol", "dart"), results.get("demo_noise", 0.2)
+
+
 def _demo_protocol(results: dict) -> str:
-    """How the demonstrations were recorded, in words (a results.json from before the setting: dart)."""
-    protocol, noise = results.get("demo_protocol", "dart"), results.get("demo_noise", 0.2)
+    """How the demonstrations were recorded, in words."""
+    protocol, noise = demo_protocol_of(results)
     how = "as the paper's expert drove" if protocol == "paper" else "DART: recovery data the paper's BC lacked"
     return f"{protocol} protocol: the expert steered with {noise:g}·N(0, 1) noise, clean labels; {how}"
 
@@ -147,20 +153,23 @@ def _minutes(seconds) -> str:
     return "–" if seconds is None else f"{seconds / 60:.1f} min"
 
 
+def first_full_route_cell(results: dict, method: str) -> str:
+    """How many of a method's runs drove the whole route in training, and after how much."""
+    f = results["summary"][method]["first_full_route"]
+    if method == "bc":
+        return "– (no interactions)"
+    if f["reached"]:
+        return f"{f['reached']}/{f['of']}: {ms(f['interactions'], 0)} interactions, {_minutes(f['wall_time_s']['mean'])}"
+    return f"0/{f['of']} within {results['interactions']:,}"
+
+
 def main_table(results: dict) -> list[str]:
     p, mx = results["paper"], results["paper"]["max"]
     rows = [f"| method | paper: deterministic / {mx} | ours: deterministic / {mx} | paper: stochastic | "
             "ours: stochastic | ours: first full route (runs, interactions, wall-clock) | paper: wall-clock |",
             "| --- | ---: | ---: | ---: | ---: | --- | ---: |"]
     for m, s in results["summary"].items():
-        f = s["first_full_route"]
-        if m == "bc":
-            first = "– (no interactions)"
-        elif f["reached"]:
-            first = (f"{f['reached']}/{f['of']}: {ms(f['interactions'], 0)} interactions, "
-                     f"{_minutes(f['wall_time_s']['mean'])}")
-        else:
-            first = f"0/{f['of']} within {results['interactions']:,}"
+        first = first_full_route_cell(results, m)
         name = NAMES[m] if s["runs_finished"] == len([r for r in results["runs"] if r["method"] == m]) else \
             f"{NAMES[m]} ({s['runs_finished']} finished run(s))"
         rows.append(f"| {name} | {_paper(p['deterministic'][m])} | {ms(s['deterministic'] and s['deterministic']['paper_score'])} "

@@ -21,6 +21,15 @@ def add_parser(sub) -> None:
                          choices={"methods": METHODS, "preset": ("fast", "paper"), "demo_protocol": tuple(DEMO_PROTOCOLS)})
     p.set_defaults(func=cmd_reproduce)
 
+    p = sub.add_parser("compare", help="`mjdrive reproduce` folders of one route side by side (e.g. the paper's and "
+                       "DART's demonstration protocols)",
+                       description="The paper's table and the leaderboard scores of several `mjdrive reproduce` "
+                       "folders, one column group per folder named by its demonstration protocol, read from each "
+                       "DIR/results.json; a bar chart beside it.")
+    p.add_argument("folders", nargs="+", metavar="DIR", help="`mjdrive reproduce` folders (at least two, one route)")
+    p.add_argument("--out", required=True, help="the markdown file to write (FILE.md; FILE.png beside it)")
+    p.set_defaults(func=cmd_compare)
+
 
 def cmd_reproduce(args) -> int:
     config = config_from_args(ReproduceConfig, args)
@@ -37,3 +46,12 @@ def cmd_reproduce(args) -> int:
 
     print("\n".join(main_table(results)))
     return report_written(promised)
+
+
+def cmd_compare(args) -> int:
+    from mjdrive.bench.reproduce_compare import compare, labels, load_experiment, scores_table
+
+    written = compare(args.folders, args.out)
+    experiments = [(Path(f), load_experiment(f)) for f in args.folders]
+    print("\n".join(scores_table(experiments, labels(experiments))))
+    return report_written(written)

@@ -213,3 +213,65 @@ def test_the_demonstration_protocol_is_a_plan_setting_and_older_plans_were_dart(
     assert check_plan(dart)["demo_protocol"] == "dart" and dart.demo_noise == 0.2
     assert "0.2·N(0, 1)" in _demo_protocol({}) and "as the paper's expert drove" in _demo_protocol(
         {"demo_protocol": "paper", "demo_noise": 0.01})
+
+
+REPORTS = Path(__file__).resolve().parents[2] / "docs" / "reproduction"
+
+
+def _experiment(tmp_path, name: str, source: str, **changes) -> Path:
+    """A copy of a committed reproduction folder's results.json, with `changes` applied."""
+    folder = tmp_path / name
+    folder.mkdir()
+    results = json.loads((REPORTS / source / "results.json").read_text())
+    (folder / "results.json").write_text(json.dumps({**results, **changes}))
+    return folder
+
+
+def test_compare_puts_two_protocols_side_by_side_from_their_results(tmp_path):
+    from mjdrive.bench.reproduce_report import ms
+
+    dart = _experiment(tmp_path, "dart", "short_route")  # schema 1, from before the setting: DART
+    paper = _experiment(tmp_path, "paper", "short_route_gail", demo_protocol="paper", demo_noise=0.01)
+    out = tmp_path / "cmp" / "protocols.md"
+    r = _run(["compare", str(paper), str(dart), "--out", str(out)], timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert f"wrote {out}" in r.stdout and f"wrote {out.with_suffix('.png')}" in r.stdout
+    assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = out.read_text()
+    d, p = (json.loads((f / "results.json").read_text())["summary"] for f in (dart, paper))
+    table = text.split("## The paper's table")[1].split("## Leaderboard")[0]
+    header = next(line for line in table.splitlines() if line.startswith("| method"))
+    assert header.startswith("| method | paper: deterministic / 80 | paper protocol (0.01): deterministic |")
+    assert "| DART (0.2): deterministic | DART (0.2): stochastic |" in header
+    rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in table.splitlines() if line.startswith("| B")}
+    # BC ran only in the DART folder; GAIL in both, each cell its own folder's
+    assert rows["BC"][1:5] == ["78.3", "not run", "not run", "not run"]
+    assert rows["BC"][5] == ms(d["bc"]["deterministic"]["paper_score"])
+    gail = next(line for line in table.splitlines() if line.startswith("| GAIL |")).split(" | ")
+    assert gail[2] == ms(p["gail"]["deterministic"]["paper_score"]) and gail[4] == "0/3 within 144,000"
+    assert gail[5] == ms(d["gail"]["deterministic"]["paper_score"]) and gail[7].startswith("0/3 within 19,200")
+    assert "schema `mjdrive-reproduction/1`" in text and "schema `mjdrive-reproduction/2`" in text
+
+
+@pytest.mark.parametrize("case, message", [
+    ("routes", "the folders hold different routes"),
+    ("missing", "is not a `mjdrive reproduce` folder"),
+    ("corrupt", "cannot be read as JSON"),
+    ("schema", "has schema 'other/1'"),
+    ("twice", "a folder is named twice"),
+    ("one", "at least two"),
+    ("suffix", "ending in .md"),
+])
+def test_compare_refuses_what_it_cannot_put_side_by_side(tmp_path, case, message):
+    short = _experiment(tmp_path, "short", "short_route")
+    other = {"routes": lambda: _experiment(tmp_path, "long", "long_route_restart"),
+             "missing": lambda: tmp_path,
+             "schema": lambda: _experiment(tmp_path, "odd", "short_route", schema="other/1")}.get(case, lambda: short)()
+    if case == "corrupt":
+        other = _experiment(tmp_path, "cut", "short_route")
+        (other / "results.json").write_text('{"schema": "mjdrive-reproduction/2", "task"')
+    folders = {"one": [short], "twice": [short, short]}.get(case, [short, other])
+    out = tmp_path / ("cmp.txt" if case == "suffix" else "cmp.md")
+    r = _run(["compare", *map(str, folders), "--out", str(out)], timeout=120)
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+    assert not out.exists() and not out.with_suffix(".png").exists()
