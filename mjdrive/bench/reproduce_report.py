@@ -236,7 +236,7 @@ def write_report(config, results: dict) -> list[Path]:
              f"learner on {results['device']}; {results['actors']} actors; {results['seeds']} seed(s); "
              f"{results['demonstrations']} expert demonstrations ({_demo_protocol(results)}); GAIL / BC-GAIL budget "
              f"{results['interactions']:,} interactions per run; time spent over all sittings "
-             f"{results['total_time_s'] / 60:.1f} min.", "",
+             f"{results['total_time_s'] / 60:.1f} min; results.json schema `{results['schema']}`.", "",
              *([f"**Interim report**: {sum(r['finished'] for r in results['runs'])} of {len(results['runs'])} runs have "
                 f"finished their budget and {sum(r['deterministic'] is not None for r in results['runs'])} have been "
                 "evaluated; the tables hold the evaluated ones (– where none is), the curves every run so far. The "

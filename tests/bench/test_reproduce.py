@@ -241,8 +241,8 @@ def test_compare_puts_two_protocols_side_by_side_from_their_results(tmp_path):
     d, p = (json.loads((f / "results.json").read_text())["summary"] for f in (dart, paper))
     table = text.split("## The paper's table")[1].split("## Leaderboard")[0]
     header = next(line for line in table.splitlines() if line.startswith("| method"))
-    assert header.startswith("| method | paper: deterministic / 80 | paper protocol (0.01): deterministic |")
-    assert "| DART (0.2): deterministic | DART (0.2): stochastic |" in header
+    assert header.startswith("| method | paper: det. / 80 | paper protocol (0.01): det. |")
+    assert "| DART (0.2): det. | DART (0.2): stoch. |" in header
     rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in table.splitlines() if line.startswith("| B")}
     # BC ran only in the DART folder; GAIL in both, each cell its own folder's
     assert rows["BC"][1:5] == ["78.3", "not run", "not run", "not run"]
@@ -253,25 +253,51 @@ def test_compare_puts_two_protocols_side_by_side_from_their_results(tmp_path):
     assert "schema `mjdrive-reproduction/1`" in text and "schema `mjdrive-reproduction/2`" in text
 
 
+def _summary_with(source: str, method: str, **fields) -> dict:
+    summary = json.loads((REPORTS / source / "results.json").read_text())["summary"]
+    return {**summary, method: {**summary[method], **fields}}
+
+
 @pytest.mark.parametrize("case, message", [
     ("routes", "the folders hold different routes"),
     ("missing", "is not a `mjdrive reproduce` folder"),
+    ("absent", "does not exist; give the folder"),
+    ("file", "is a file, not a folder"),
     ("corrupt", "cannot be read as JSON"),
     ("schema", "has schema 'other/1'"),
+    ("no_first_route", "summary.gail.first_full_route should be an object"),
+    ("nan", "summary.bc.deterministic.paper_score.mean is nan"),
+    ("method", "summary.ppo is not a method"),
     ("twice", "a folder is named twice"),
     ("one", "at least two"),
     ("suffix", "ending in .md"),
+    ("inside", "one of the folders compared"),
+    ("out_dir", "is an existing folder"),
 ])
 def test_compare_refuses_what_it_cannot_put_side_by_side(tmp_path, case, message):
     short = _experiment(tmp_path, "short", "short_route")
+    bc = json.loads((REPORTS / "short_route" / "results.json").read_text())["summary"]["bc"]
+    nan_bc = {**bc, "deterministic": {**bc["deterministic"], "paper_score": {"mean": float("nan"), "std": 0.0}}}
     other = {"routes": lambda: _experiment(tmp_path, "long", "long_route_restart"),
-             "missing": lambda: tmp_path,
-             "schema": lambda: _experiment(tmp_path, "odd", "short_route", schema="other/1")}.get(case, lambda: short)()
+             "missing": lambda: Path(tmp_path / "empty").mkdir() or tmp_path / "empty",
+             "absent": lambda: tmp_path / "nowhere",
+             "file": lambda: short / "results.json",
+             "schema": lambda: _experiment(tmp_path, "odd", "short_route", schema="other/1"),
+             "no_first_route": lambda: _experiment(tmp_path, "odd", "short_route",
+                                                   summary=_summary_with("short_route", "gail", first_full_route=None)),
+             "nan": lambda: _experiment(tmp_path, "odd", "short_route",
+                                        summary={**_summary_with("short_route", "gail"), "bc": nan_bc}),
+             "method": lambda: _experiment(tmp_path, "odd", "short_route",
+                                           summary={**_summary_with("short_route", "gail"), "ppo": bc}),
+             }.get(case, lambda: _experiment(tmp_path, "other", "short_route_gail"))()
     if case == "corrupt":
-        other = _experiment(tmp_path, "cut", "short_route")
         (other / "results.json").write_text('{"schema": "mjdrive-reproduction/2", "task"')
     folders = {"one": [short], "twice": [short, short]}.get(case, [short, other])
-    out = tmp_path / ("cmp.txt" if case == "suffix" else "cmp.md")
+    out = {"suffix": tmp_path / "cmp.txt", "inside": short / "report.md", "out_dir": tmp_path / "cmp.md"}.get(
+        case, tmp_path / "cmp.md")
+    if case == "out_dir":
+        out.mkdir()
     r = _run(["compare", *map(str, folders), "--out", str(out)], timeout=120)
     assert r.returncode == 2 and message in r.stderr, r.stderr
-    assert not out.exists() and not out.with_suffix(".png").exists()
+    assert out.is_dir() if case == "out_dir" else not out.exists()
+    assert not out.with_suffix(".png").exists()
