@@ -51,13 +51,19 @@ def curve_figure(log: list[dict], title: str, score_max: int | None = None):
                               ("reward_raw_std", "tab:pink", "reward before normalisation: std"),
                               ("policy_std_steer", "tab:cyan", "policy: steer std"),
                               ("policy_std_throttle", "tab:blue", "policy: throttle std"),
-                              ("alpha", "tab:gray", "alpha (weight of BC)"),
-                              ("bc_loss", "tab:olive", "BC loss (nats)")):
+                              ("alpha", "tab:gray", "alpha (weight of BC)")):
         if series(key):
             diag.plot(*series(key), color=color, lw=1.2, label=label)
-    styled_axes(diag, "what explains it", "environment interactions", "value")
-    if diag.get_legend_handles_labels()[0]:
-        diag.legend(fontsize=7, loc="best")
+    styled_axes(diag, "what explains it", "environment interactions", "value", legend=False)
+    handles, labels = diag.get_legend_handles_labels()
+    if series("bc_loss"):  # in nats, 25 to below 0: on the left axis it would flatten the rest to a line
+        bc = diag.twinx()
+        bc.plot(*series("bc_loss"), color="tab:olive", lw=1.2, ls="--", label="BC loss (nats, right axis)")
+        bc.set_ylabel("BC loss (nats)", color="tab:olive")
+        more = bc.get_legend_handles_labels()
+        handles, labels = handles + more[0], labels + more[1]
+    if handles:
+        diag.legend(handles, labels, fontsize=7, loc="best")
     fig.tight_layout()
     return fig
 

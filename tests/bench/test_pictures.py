@@ -113,3 +113,20 @@ def test_the_learning_curve_spans_zero_to_the_routes_maximum():
     fig = curve_figure(log, "a run", score_max=80)
     assert fig.axes[0].get_ylim() == (0.0, 84.0)
     plt.close(fig)
+
+
+def test_the_bc_loss_has_its_own_axis_so_the_diagnostics_stay_readable():
+    """The BC loss falls from ~25 nats to below 0 while the critic's numbers sit in [0, 1]: on one
+    axis those would read as a flat line."""
+    import matplotlib.pyplot as plt
+
+    from mjdrive.agents.report import curve_figure
+
+    log = [{"interactions": 2400 * k, "eval_score": 10, "critic_accuracy": 0.5 + 0.05 * k, "bc_loss": 25.0 - 6 * k}
+           for k in range(1, 6)]
+    fig = curve_figure(log, "a run", score_max=80)
+    diag, bc = fig.axes[1], fig.axes[2]
+    assert diag.get_ylim()[1] < 1.5 and bc.get_ylim()[0] < -4 < 19 < bc.get_ylim()[1]
+    assert [t.get_text() for t in diag.get_legend().get_texts()] == ["critic: P(D_expert > D_policy)",
+                                                                      "BC loss (nats, right axis)"]
+    plt.close(fig)
