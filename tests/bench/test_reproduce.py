@@ -88,6 +88,15 @@ def test_reproduce_resumes_after_a_kill_and_its_report_matches_its_results(tmp_p
         assert cells[4] == f"{sto['mean']:.1f} ± {sto['std']:.1f}"
     assert results["git_commit"] is None or results["git_commit"][:7] in report
 
+    # the fresh folder beside a committed one of the other protocol, in one table
+    cmp = tmp_path / "protocols.md"
+    r = _run(["compare", str(out), str(REPORTS / "short_route"), "--out", str(cmp)], timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    row = next(line for line in cmp.read_text().splitlines() if line.startswith("| BC-GAIL | "))
+    det = results["summary"]["bcgail"]["deterministic"]["paper_score"]
+    assert row.split(" | ")[2] == f"{det['mean']:.1f} ± {det['std']:.1f}" and "paper protocol (0.01): det." in \
+        cmp.read_text()
+
     # run again: everything is reused, nothing retrained
     r = _run(args, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
