@@ -14,12 +14,12 @@ import json
 import math
 from pathlib import Path
 
-from mjdrive.bench.reproduce_plan import METHODS
+from mjdrive.bench.reproduce_plan import METHODS, SCHEMA
 from mjdrive.bench.reproduce_report import NAMES, _paper, demo_protocol_of, first_full_route_cell, ms
 from mjdrive.utils import atomic
 from mjdrive.utils.errors import MissingFileError, UsageError
 
-SCHEMAS = ("mjdrive-reproduction/1", "mjdrive-reproduction/2")
+SCHEMAS = ("mjdrive-reproduction/1", SCHEMA)  # the one before, and the one reproduce writes now
 PROTOCOL_NAMES = {"paper": "paper protocol", "dart": "DART"}
 KINDS = ("deterministic", "stochastic", "generalisation")
 SCORES = ("paper_score", "route_completion", "driving_score")
@@ -208,9 +208,10 @@ def experiment_lines(experiments, names: list[str]) -> list[str]:
     return lines
 
 
-def compare(folders, out) -> list[Path]:
+def compare(folders, out) -> tuple[list[Path], list[str]]:
     """OUT (markdown) and OUT with .png: the experiments' tables side by side and their scores as bars.
-    Every argument and file is checked before anything is written."""
+    Every argument and file is checked before anything is written. Returns the files written and the
+    paper's table (for the command to print)."""
     folders = [Path(f) for f in folders]
     if len(folders) < 2:
         raise UsageError("give at least two `mjdrive reproduce` folders to compare")
@@ -224,6 +225,7 @@ def compare(folders, out) -> list[Path]:
                          + "); compare experiments of one route")
     names = labels(experiments)
     task = experiments[0][1]["task"]
+    table = scores_table(experiments, names)
     lines = [f"# {task}: experiments side by side", "",
              "Each column group is one `mjdrive reproduce` folder, named by how its demonstrations were recorded "
              "(the expert's steering noise; the label is always the clean action). The paper's expert drove "
@@ -231,11 +233,11 @@ def compare(folders, out) -> list[Path]:
              "the folder's results.json (its report.md has the runs behind it): scores are the paper's, mean ± "
              "std over seeds and episodes of the final policies from the route start; – where a folder has none.",
              "", *experiment_lines(experiments, names), "",
-             "## The paper's table", "", *scores_table(experiments, names), "",
+             "## The paper's table", "", *table, "",
              "## Leaderboard scores (CARLA's rules)", "", *leaderboard_table(experiments, names), "",
              f"![scores]({out.with_suffix('.png').name})", ""]
     png = scores_png(experiments, names, out.with_suffix(".png"))
-    return [atomic.write_text(out, "\n".join(lines)), png]
+    return [atomic.write_text(out, "\n".join(lines)), png], table
 
 
 # -- the figure ------------------------------------------------------------------------------------

@@ -49,9 +49,8 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from mjdrive.bench.reproduce_compare import compare, labels, load_experiment, scores_table
+    from mjdrive.bench.reproduce_compare import compare
 
-    written = compare(args.folders, args.out)
-    experiments = [(Path(f), load_experiment(f)) for f in args.folders]
-    print("\n".join(scores_table(experiments, labels(experiments))))
+    written, table = compare(args.folders, args.out)
+    print("\n".join(table))
     return report_written(written)
