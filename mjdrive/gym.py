@@ -101,6 +101,11 @@ class MjDriveEnv(gymnasium.Env):
             self._renderer = None
 
 
+# gymnasium 0.29 (which HumanCompatibleAI/imitation 1.0.1 pins: docs/reproduction/imitation_reference.py)
+# has no AutoresetMode: the single env works there, the batched one needs gymnasium >= 1.0
+_AUTORESET = getattr(gymnasium.vector, "AutoresetMode", None)
+
+
 class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
     """`num_envs` worlds of a fixed route stepped in one call on MuJoCo Warp (mjdrive.tasks.batched):
     `gymnasium.make_vec("mjdrive/ShortRoute-v0", num_envs=N, vectorization_mode="vector_entry_point")`.
@@ -112,7 +117,7 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
     (`restart_back_off`, `restart_after_completion`; drawn from `reset(seed=...)`), and `privileged`
     adds the privileged state. Other task options are refused, naming the sync vectoriser that takes them."""
 
-    metadata = {"autoreset_mode": gymnasium.vector.AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": _AUTORESET.NEXT_STEP if _AUTORESET else "next_step", "render_modes": []}
     SCORES = ("paper_score", "route_completion", "driving_score")
 
     def __init__(self, num_envs: int = 1, task: str = "short_route", cameras: bool = True,

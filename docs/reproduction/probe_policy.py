@@ -1,12 +1,14 @@
-"""Why a state-preset policy fails the short route's turn: its speed and controls on the way in,
-the expert's beside it, and what its critic says about speed and throttle on expert states.
+"""Why a policy fails the short route's turn: its speed and controls on the way in, the expert's
+beside it, and what its critic says about speed and throttle on expert states.
 
-    python docs/reproduction/probe_policy.py RUN/last.pt --dataset data/short_state.h5
+    python docs/reproduction/probe_policy.py RUN/last.pt [RUN2/last.pt ...] [--dataset data/short_state.h5]
 
-Prints the deterministic policy's and the clean expert's speed, steer, throttle and target at
-every third dense point from 38 to 56 (the left turn is at ~41-55), then (GAIL / BC-GAIL runs) the
-critic's mean D and reward on expert states with the speed set to 0..12 m/s and with the throttle
-set to 0..0.8.
+Prints, for the clean expert and each checkpoint's deterministic policy (state or cameras, at the
+camera size it was trained with), the speed and throttle at every third dense point of the approach
+(0-42: the expert cruises at ~5.1 m/s), then the speed, steer, throttle and target at every third
+dense point from 38 to 56 (the left turn is at ~41-55); then, for a GAIL / BC-GAIL checkpoint of the
+state rung with --dataset, the critic's mean D and reward on expert states with the speed set to
+0..12 m/s and with the throttle set to 0..0.8.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 import mjdrive.tasks
 from mjdrive.agents.checkpoint import CheckpointAgent
 from mjdrive.data.expert import Expert, ExpertConfig
+from mjdrive.sim.sensors import CameraConfig
 
 
 def drive(env, act, label):
@@ -28,6 +31,11 @@ def drive(env, act, label):
         rows.append((env.task.tracker.crossed, float(o["speed"][0]), float(a[0]), float(a[1]), *o["target"]))
         ts = env.step(a)
     print(f"{label}: {env.task.status}, {env.task.tracker.crossed} points")
+    first = {}
+    for r in rows:
+        first.setdefault(r[0], r)
+    print("  approach (point: speed m/s / throttle): " + " ".join(
+        f"{p}: {first[p][1]:.1f} / {first[p][3]:.2f}" for p in sorted(first) if p % 3 == 0 and p <= 42))
     for k, r in enumerate(rows):
         if 38 <= r[0] <= 56 and k % 3 == 0:
             print("  point %d  speed %.2f m/s  steer %.2f  throttle %.2f  target (%.1f, %.1f)" % r)
@@ -59,19 +67,27 @@ def probe_critic(checkpoint: dict, dataset: str):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("checkpoint")
-    ap.add_argument("--dataset", default="")
+    ap.add_argument("checkpoints", nargs="+")
+    ap.add_argument("--dataset", default="", help="a state dataset, for the critic probe of state-rung runs")
     args = ap.parse_args()
-    env = mjdrive.tasks.load("short_route", cameras=False)
+    agents = [CheckpointAgent(path) for path in args.checkpoints]  # refuses a bad file before any drive
+    envs = {}
+
+    def env_for(size):
+        if size not in envs:
+            envs[size] = mjdrive.tasks.load("short_route", cameras=CameraConfig(*size) if size else False)
+        return envs[size]
+
+    env = env_for(None)
     expert = Expert(env, ExpertConfig(steer_noise=0.0), seed=0)
     expert.reset()
     drive(env, expert.act, "expert")
-    agent = CheckpointAgent(args.checkpoint)
-    drive(env, agent.act, "policy")
-    data = agent.data
-    if data.get("critic") and args.dataset:
-        print("critic on expert states (speed > 4 m/s):")
-        probe_critic(data, args.dataset)
+    for path, agent in zip(args.checkpoints, agents):
+        agent.reset()
+        drive(env_for(agent.camera_size), agent.act, f"policy {path}")
+        if agent.data.get("critic") and args.dataset and agent.camera_size is None:
+            print("critic on expert states (speed > 4 m/s):")
+            probe_critic(agent.data, args.dataset)
 
 
 if __name__ == "__main__":
