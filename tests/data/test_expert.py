@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 
 import mjdrive.tasks
@@ -44,3 +45,30 @@ def test_the_expert_stops_at_red_lights_in_a_town_given_traffic_without_naming_t
         run_expert_episode(env, Expert(env, seed=seed))
         assert not [f for f in env.task.infractions if f.kind == RED_LIGHT], (seed, env.task.infractions)
         assert env.task.status == "completed", (seed, env.task.status)
+
+
+def test_executed_steering_noise_raises_the_throttle_labels_at_cruising_speed():
+    """The expert's throttle PID has an integral term, so its label is not a function of the
+    observation: under DART's executed noise (0.2) the car weaves, loses speed and the integral winds
+    up, and the labels at cruising speed come out higher than a near-clean drive's (0.01). Policies
+    trained on DART data cruise faster than their data (docs/reproduction/ablation.md, session 19;
+    docs/reproduction/label_bias.py measures it on a dataset)."""
+    env = mjdrive.tasks.load("short_route", cameras=False)
+
+    def cruising_labels(noise):
+        labels = []
+        for seed in range(2):
+            expert = Expert(env, ExpertConfig(steer_noise=noise), seed=seed)
+            ts = env.reset()
+            expert.reset()
+            while not ts.last():
+                speed = float(ts.observation["speed"][0])
+                executed = expert.act(ts.observation)
+                if 4.8 <= speed < 5.2:
+                    labels.append(expert.clean_action[1])
+                ts = env.step(executed)
+        return np.array(labels)
+
+    clean, dart = cruising_labels(0.01), cruising_labels(0.2)
+    assert len(clean) > 100 and len(dart) > 100
+    assert dart.mean() > 1.5 * clean.mean(), (dart.mean(), clean.mean())
