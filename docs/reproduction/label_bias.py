@@ -4,9 +4,9 @@
 
 The expert's throttle is a PID on speed with an integral term (mjdrive/data/expert.py), so its label
 is not a function of what the policy observes: where the car weaves under executed steering noise
-(DART, 0.2) it loses speed and the integral winds up, and the labels at cruising speed come out
-higher than a clean drive's. A policy that learns them and then drives straight cruises faster than
-any speed in its data. Prints, per dataset and speed bin, the samples and their mean throttle label
+(DART, 0.2) it needs more throttle to hold its speed and the integral winds up, and the labels at a
+given cruising speed come out higher than a clean drive's. A policy that learns them and then
+drives straight has too much throttle and cruises faster than any speed in its data. Prints, per dataset and speed bin, the samples and their mean throttle label
 (and the mean executed throttle, the same where only steering noise is executed), and the fastest
 speed in the data.
 """
@@ -19,7 +19,8 @@ import numpy as np
 
 from mjdrive.data.dataset import DemoDataset
 
-BINS = ((4.0, 4.5), (4.5, 4.8), (4.8, 5.0), (5.0, 5.2), (5.2, 5.5), (5.5, 6.5))
+# narrow: the PID's P term alone moves the label by 0.02 over 0.04 m/s
+BINS = tuple((round(4.8 + 0.04 * k, 2), round(4.84 + 0.04 * k, 2)) for k in range(9)) + ((5.16, 6.5),)
 
 
 def throttle_by_speed(path: str) -> dict:
@@ -49,7 +50,7 @@ def main(argv=None):
         print(f"{path} (steering noise {r['noise']}): fastest sample {r['max_speed']:.2f} m/s")
         for lo, hi, n, label, executed in r["rows"]:
             shown = "-" if label is None else f"label {label:.3f}, executed {executed:.3f}"
-            print(f"  speed {lo:.1f}-{hi:.1f} m/s: {n:5d} samples, mean throttle {shown}")
+            print(f"  speed {lo:.2f}-{hi:.2f} m/s: {n:5d} samples, mean throttle {shown}")
 
 
 if __name__ == "__main__":

@@ -17,7 +17,8 @@ def cmd_record(args) -> int:
 
     check_output_file(args.out)
     summary = record(args.task, args.episodes, args.out, seed=args.seed, camera_size=(args.width, args.height),
-                     cameras=not args.no_cameras, steer_noise=args.noise, codec=args.codec, quality=args.quality)
+                     cameras=not args.no_cameras, steer_noise=args.noise, codec=args.codec, quality=args.quality,
+                     speed_pid=args.speed_pid)
     print(f"recorded {summary['episodes']} episodes, {summary['samples']} samples, "
           f"{summary['size_mb']} MB, {summary['infractions']} infractions -> {summary['path']}")
     if summary["infractions"]:
@@ -42,6 +43,10 @@ def add_subcommands(sub) -> None:
     p.add_argument("--height", type=camera_dim, default=144, help="camera image height [default: 144]")
     p.add_argument("--noise", type=nonneg_float, default=0.01, help="std of the expert's steering noise")
     p.add_argument("--no-cameras", action="store_true", help="state only (no images)")
+    p.add_argument("--speed-pid", type=nonneg_float, nargs=3, metavar=("KP", "KI", "KD"), default=None,
+                   help="the expert's throttle PID gains [default: 0.5 0.05 0]; KI 0 keeps the throttle labels "
+                        "a function of what the policy sees (with executed --noise the integral winds up and "
+                        "the labels at cruising speed rise: docs/reproduction/label_bias.py)")
     import argparse
 
     from mjdrive.data.dataset import DEFAULT_QUALITY

@@ -424,14 +424,20 @@ def check_codec(codec: str | None, quality: int = DEFAULT_QUALITY) -> None:
 
 def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144), cameras: bool = True,
            steer_noise: float = 0.01, progress: bool = True, codec: str | None = None,
-           quality: int = DEFAULT_QUALITY, checksums: bool = True) -> dict:
+           quality: int = DEFAULT_QUALITY, checksums: bool = True, speed_pid=None) -> dict:
     """Record `episodes` expert episodes of `task` (seeds seed, seed+1, ...) into `out`; camera
     images stored with `codec` ("jpeg" at `quality`, or "zstd", lossless; default
-    `default_codec(w, h)`). `checksums=False`: the unverified layout of older files (for tests)."""
+    `default_codec(w, h)`). `speed_pid`: the expert's throttle gains (kp, ki, kd), default
+    ExpertConfig's; ki 0 makes the throttle label a function of what the policy observes (with ki > 0
+    and executed noise the labels carry the integral's wind-up: docs/reproduction/label_bias.py).
+    `checksums=False`: the unverified layout of older files (for tests)."""
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise UsageError(f"episodes must be a whole number of at least 1, got {episodes!r}")
     if not (isinstance(steer_noise, (int, float)) and math.isfinite(steer_noise) and steer_noise >= 0):
         raise UsageError(f"steer_noise must be a finite number >= 0, got {steer_noise!r}")
+    if speed_pid is not None and not (len(speed_pid) == 3 and all(
+            isinstance(g, (int, float)) and not isinstance(g, bool) and math.isfinite(g) and g >= 0 for g in speed_pid)):
+        raise UsageError(f"speed_pid must be three finite gains >= 0 (kp, ki, kd), got {speed_pid!r}")
     # checked before recording: a path that cannot take the file would lose the whole recording
     check_output_file(out)
     check_codec(codec, quality)
@@ -443,7 +449,8 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
 
     # the privileged state too, for critics that read it (--critic-input state); policies do not
     env = mjdrive.tasks.load(task, seed=seed, cameras=cameras, camera_size=camera_size, privileged=True)
-    config = ExpertConfig(steer_noise=steer_noise)
+    config = ExpertConfig(steer_noise=steer_noise, **({} if speed_pid is None else
+                                                         {"speed_pid": tuple(float(g) for g in speed_pid)}))
     t = env.task
     writer = DatasetWriter(out, task, t.cameras or CameraConfig(), t.network.spec, config, cameras,
                            codec=codec, quality=quality, checksums=checksums)

@@ -25,6 +25,9 @@ def refused(capsys, *argv):
     (("record", "--out", "x.h5", "--noise", "-0.5"), "--noise"),
     (("record", "--out", "x.h5", "--noise", "inf"), "--noise"),
     (("record", "--out", "x.h5", "--width", "4"), "--width"),
+    (("record", "--out", "x.h5", "--speed-pid", "0.5", "-0.05", "0"), "--speed-pid"),
+    (("record", "--out", "x.h5", "--speed-pid", "0.5", "nan", "0"), "--speed-pid"),
+    (("record", "--out", "x.h5", "--speed-pid", "0.5", "0"), "--speed-pid"),
     (("evaluate", "--agent", "expert", "--out", "o", "--episodes", "0"), "--episodes"),
     (("demo", "--eval-episodes", "-1"), "--eval-episodes"),
 ])
