@@ -145,7 +145,7 @@ def main(argv=None) -> int:
     agent = MeanPolicy(learner, dict_space)
     per_round = args.envs * args.n_steps
     log = (out / "log.jsonl").open("w")
-    state = {"round": 0, "first_80": None, "last": None, "stop": False}
+    state = {"round": 0, "first_80": None, "scores": []}
     t0 = time.perf_counter()
 
     def after_round(round_index):
@@ -155,7 +155,7 @@ def main(argv=None) -> int:
         steps = state["round"] * per_round
         if score >= 80 and state["first_80"] is None:
             state["first_80"] = steps
-        state["last"] = score
+        state["scores"].append(score)
         entry = {"round": state["round"], "steps": steps, "eval_score": score, "eval_status": status,
                  "wall_s": round(time.perf_counter() - t0, 1)}
         log.write(json.dumps(entry) + "\n")
@@ -171,12 +171,11 @@ def main(argv=None) -> int:
     except _Stop:
         pass
     log.close()
-    scores = [json.loads(line)["eval_score"] for line in (out / "log.jsonl").open()]
-    first = state["first_80"]
-    later = [s for s, k in zip(scores, range(1, len(scores) + 1)) if first is not None and k * per_round > first]
+    scores, first = state["scores"], state["first_80"]
+    later = [] if first is None else scores[first // per_round:]  # the evaluations after the first 80
     summary = {"seed": args.seed, "dataset": str(args.dataset), "actions": args.actions, "steps_run": state["round"] * per_round,
                "first_80_steps": first, "later_evaluations": len(later), "later_at_80": sum(s >= 80 for s in later),
-               "last_score": state["last"], "best_score": max(scores) if scores else None,
+               "last_score": scores[-1] if scores else None, "best_score": max(scores) if scores else None,
                "wall_min": round((time.perf_counter() - t0) / 60, 1)}
     assert all(v is None or not isinstance(v, float) or math.isfinite(v) for v in summary.values())
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")

@@ -6,9 +6,9 @@ The expert's throttle is a PID on speed with an integral term (mjdrive/data/expe
 is not a function of what the policy observes: where the car weaves under executed steering noise
 (DART, 0.2) it needs more throttle to hold its speed and the integral winds up, and the labels at a
 given cruising speed come out higher than a clean drive's. A policy that learns them and then
-drives straight has too much throttle and cruises faster than any speed in its data. Prints, per dataset and speed bin, the samples and their mean throttle label
-(and the mean executed throttle, the same where only steering noise is executed), and the fastest
-speed in the data.
+drives straight has too much throttle and cruises faster than any speed in its data. Prints, per
+dataset and speed bin, the samples and their mean throttle label (and the mean executed throttle,
+the same where only steering noise is executed), and the fastest speed in the data.
 """
 
 from __future__ import annotations

@@ -422,6 +422,10 @@ def check_codec(codec: str | None, quality: int = DEFAULT_QUALITY) -> None:
         raise UsageError(f"JPEG quality must be a whole number from 1 to 95, got {quality!r}")
 
 
+def _finite_nonneg(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value >= 0
+
+
 def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144), cameras: bool = True,
            steer_noise: float = 0.01, progress: bool = True, codec: str | None = None,
            quality: int = DEFAULT_QUALITY, checksums: bool = True, speed_pid=None) -> dict:
@@ -433,10 +437,9 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
     `checksums=False`: the unverified layout of older files (for tests)."""
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise UsageError(f"episodes must be a whole number of at least 1, got {episodes!r}")
-    if not (isinstance(steer_noise, (int, float)) and math.isfinite(steer_noise) and steer_noise >= 0):
+    if not _finite_nonneg(steer_noise):
         raise UsageError(f"steer_noise must be a finite number >= 0, got {steer_noise!r}")
-    if speed_pid is not None and not (len(speed_pid) == 3 and all(
-            isinstance(g, (int, float)) and not isinstance(g, bool) and math.isfinite(g) and g >= 0 for g in speed_pid)):
+    if speed_pid is not None and not (len(speed_pid) == 3 and all(map(_finite_nonneg, speed_pid))):
         raise UsageError(f"speed_pid must be three finite gains >= 0 (kp, ki, kd), got {speed_pid!r}")
     # checked before recording: a path that cannot take the file would lose the whole recording
     check_output_file(out)
@@ -449,8 +452,9 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
 
     # the privileged state too, for critics that read it (--critic-input state); policies do not
     env = mjdrive.tasks.load(task, seed=seed, cameras=cameras, camera_size=camera_size, privileged=True)
-    config = ExpertConfig(steer_noise=steer_noise, **({} if speed_pid is None else
-                                                         {"speed_pid": tuple(float(g) for g in speed_pid)}))
+    config = ExpertConfig(steer_noise=steer_noise)
+    if speed_pid is not None:
+        config = dataclasses.replace(config, speed_pid=tuple(map(float, speed_pid)))
     t = env.task
     writer = DatasetWriter(out, task, t.cameras or CameraConfig(), t.network.spec, config, cameras,
                            codec=codec, quality=quality, checksums=checksums)

@@ -98,8 +98,10 @@ def test_record_takes_the_speed_pid_and_stores_it_with_the_dataset(tmp_path):
     assert cruising.sum() > 50
     # ki 0: every unclipped label is kp times the error to the cruise speed, whatever the history
     assert np.allclose(throttle[cruising], 0.5 * (ExpertConfig().cruise_speed - speed[cruising]), atol=1e-4)
-    with pytest.raises(Exception, match="speed_pid must be three finite gains"):
-        from mjdrive.data.dataset import record
+    from mjdrive.data.dataset import record
+    from mjdrive.utils.errors import UsageError
+
+    with pytest.raises(UsageError, match="speed_pid must be three finite gains"):
 
         record("short_route", 1, tmp_path / "bad.h5", cameras=False, speed_pid=(0.5, -1.0, 0.0))
     assert not (tmp_path / "bad.h5").exists()
