@@ -63,6 +63,7 @@ class _Checker:
             self.of(results.get(key), str, key, "a string")
         self.of(results.get("interactions"), int, "interactions", "an integer")
         self.of(results.get("demo_protocol", "dart"), str, "demo_protocol", "a string")
+        self.of(results.get("critic_input", "cameras"), str, "critic_input", "a string")
         self.number(results.get("demo_noise", 0.2), "demo_noise")
         paper = self.of(results.get("paper"), dict, "paper", "an object")
         if self.number(paper.get("max"), "paper.max") <= 0:
@@ -133,14 +134,17 @@ def check_out(out, folders) -> Path:
 
 # -- the tables ------------------------------------------------------------------------------------
 def labels(experiments: list[tuple[Path, dict]]) -> list[str]:
-    """One column label per experiment: its protocol and noise, the preset where presets differ, and
-    where two would read the same, the folder (its name, or the path given if names repeat too)."""
+    """One column label per experiment: its protocol and noise, the preset and the critic's input where
+    those differ, and where two would read the same, the folder (its name, or the path given if names
+    repeat too)."""
     presets = {r["preset"] for _, r in experiments}
+    critics = {r.get("critic_input", "cameras") for _, r in experiments}
     out = []
     for _, r in experiments:
         protocol, noise = demo_protocol_of(r)
         text = f"{PROTOCOL_NAMES.get(protocol, protocol)} ({noise:g})"
-        out.append(f"{text}, {r['preset']}" if len(presets) > 1 else text)
+        text = f"{text}, {r['preset']}" if len(presets) > 1 else text
+        out.append(f"{text}, {r.get('critic_input', 'cameras')} critic" if len(critics) > 1 else text)
     names = [folder.name for folder, _ in experiments]
     return [f"{text} [{folder.name if names.count(folder.name) == 1 else folder}]" if out.count(text) > 1 else text
             for (folder, _), text in zip(experiments, out)]

@@ -16,11 +16,11 @@ METHODS = ("bc", "gail", "bcgail")
 SCHEMA = "mjdrive-reproduction/2"  # 2: a run's "trained" is {"count", "unit"}, its evaluations' folder beside it
 # Fixed across sittings: changing one would mix incomparable runs in one report.
 PLAN_KEYS = ("task", "preset", "actors", "demonstrations", "demo_protocol", "bc_epochs", "eval_episodes",
-             "generalisation_routes", "timesteps_per_update")
+             "generalisation_routes", "timesteps_per_update", "critic_input")
 # how the expert's demonstrations are recorded: the steering noise it drives with (the label stays clean)
 DEMO_PROTOCOLS = {"paper": 0.01, "dart": 0.2}
-# plan.json files written before demo_protocol was a setting: their demonstrations had the presets' 0.2
-PLAN_DEFAULTS_BEFORE = {"demo_protocol": "dart"}
+# plan.json files written before a setting existed: what those experiments ran with
+PLAN_DEFAULTS_BEFORE = {"demo_protocol": "dart", "critic_input": "cameras"}
 DEFAULT_INTERACTIONS = {"short_route": 200_000, "long_route": 1_500_000}
 
 
@@ -58,6 +58,10 @@ class ReproduceConfig:
     """Held-out random routes each agent drives (0: skip)."""
     timesteps_per_update: int = 0
     """Environment steps per update; 0: Table I's 2,400 (short) / 7,200 (long)."""
+    critic_input: str = "cameras"
+    """What GAIL's and BC-GAIL's critic sees: cameras (the paper) or state (beyond the paper: privileged
+    low-dimensional state while the policy drives from the cameras; its steps cost ~1/200 of the camera
+    critic's here, docs/learner_speed.md). The demonstrations carry both."""
     train: bool = True
     """--no-train: record and train nothing; evaluate the runs that have finished their budget and
     report them, with the unfinished ones listed at their progress (an interim report)."""
@@ -83,6 +87,10 @@ class ReproduceConfig:
         bad = [m for m in self.methods if m not in METHODS]
         if bad or not self.methods or len(set(self.methods)) != len(self.methods):
             raise UsageError(f"methods must be distinct names among {', '.join(METHODS)}, got {list(self.methods)}")
+        from mjdrive.agents.gail import CRITIC_INPUTS
+
+        if self.critic_input not in CRITIC_INPUTS:
+            raise UsageError(f"critic_input must be one of {', '.join(CRITIC_INPUTS)}, got {self.critic_input!r}")
         if self.demo_protocol not in DEMO_PROTOCOLS:
             raise UsageError(f"demo_protocol must be one of {', '.join(DEMO_PROTOCOLS)}, got {self.demo_protocol!r}")
         if self.preset not in PRESETS or self.preset == "state":
@@ -115,7 +123,7 @@ class ReproduceConfig:
         return cls(task=self.task, out=str(run_dir(self, method, seed)), dataset=str(dataset_path(self)),
                    preset=self.preset, actors=self.actors, interactions=self.interactions, seed=seed,
                    device=self.device, timesteps_per_update=self.timesteps_per_update, backend=self.backend,
-                   ray_address=self.ray_address).resolved()
+                   ray_address=self.ray_address, critic_input=self.critic_input).resolved()
 
     def bc_config(self, seed: int):
         from mjdrive.agents.bc import BCConfig

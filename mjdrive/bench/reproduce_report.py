@@ -38,6 +38,12 @@ def demo_protocol_of(results: dict) -> tuple[str, float]:
     return results.get("demo_protocol", "dart"), results.get("demo_noise", 0.2)
 
 
+def _critic_input(results: dict) -> str:
+    """What the GAIL / BC-GAIL critic saw (a results.json from before the setting: the cameras)."""
+    kind = results.get("critic_input", "cameras")
+    return "the cameras (the paper)" if kind == "cameras" else "privileged state (beyond the paper)"
+
+
 def _demo_protocol(results: dict) -> str:
     """How the demonstrations were recorded, in words."""
     protocol, noise = demo_protocol_of(results)
@@ -125,7 +131,7 @@ def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> 
             "camera_size": list(config.camera_size), "methods": list(config.methods), "seeds": config.seeds,
             "interactions": config.interactions, "actors": config.actors, "device": config.device,
             "demonstrations": config.demonstrations, "demo_protocol": config.demo_protocol,
-            "demo_noise": config.demo_noise, "mjdrive_version": mjdrive.__version__,
+            "demo_noise": config.demo_noise, "critic_input": config.critic_input, "mjdrive_version": mjdrive.__version__,
             "git_commit": git_commit(), "machine": machine, "timings_s": timings,
             "total_time_s": round(time_spent(timings, runs), 1),
             "complete": all(r["finished"] and r["deterministic"] is not None for r in runs),
@@ -234,7 +240,8 @@ def write_report(config, results: dict) -> list[Path]:
              f"({results['camera_size'][0]}x{results['camera_size'][1]} cameras)", "",
              f"mjdrive {results['mjdrive_version']}, commit `{results['git_commit']}`; {m['cpu']}, {m['cores']} cores; "
              f"learner on {results['device']}; {results['actors']} actors; {results['seeds']} seed(s); "
-             f"{results['demonstrations']} expert demonstrations ({_demo_protocol(results)}); GAIL / BC-GAIL budget "
+             f"{results['demonstrations']} expert demonstrations ({_demo_protocol(results)}); GAIL / BC-GAIL critic on "
+             f"{_critic_input(results)}; budget "
              f"{results['interactions']:,} interactions per run; time spent over all sittings "
              f"{results['total_time_s'] / 60:.1f} min; results.json schema `{results['schema']}`.", "",
              *([f"**Interim report**: {sum(r['finished'] for r in results['runs'])} of {len(results['runs'])} runs have "

@@ -134,6 +134,7 @@ def test_sigterm_keeps_the_time_spent_and_leaves_no_partial_file(tmp_path):
     (["reproduce", "short_route", "--out", "{file}"], "is an existing file"),
     (["reproduce", "short_route", "--out", "{out}", "--no-evaluate"], "--no-evaluate goes with --no-train"),
     (["reproduce", "short_route", "--out", "{out}", "--demo-protocol", "noisy"], "invalid choice: 'noisy'"),
+    (["reproduce", "short_route", "--out", "{out}", "--critic-input", "lidar"], "invalid choice: 'lidar'"),
 ])
 def test_bad_reproduce_arguments_are_refused_before_any_work(tmp_path, args, message):
     (tmp_path / "file").write_text("x")
@@ -224,6 +225,27 @@ def test_the_demonstration_protocol_is_a_plan_setting_and_older_plans_were_dart(
         {"demo_protocol": "paper", "demo_noise": 0.01})
 
 
+def test_the_critic_input_is_a_plan_setting_that_reaches_the_learners_and_the_report(tmp_path):
+    from mjdrive.bench.reproduce_plan import PLAN_KEYS, ReproduceConfig, check_plan
+    from mjdrive.bench.reproduce_report import _critic_input
+    from mjdrive.utils.errors import UsageError
+
+    out = tmp_path / "exp"
+    out.mkdir()
+    config = ReproduceConfig(out=str(out), critic_input="state").resolved()
+    assert {config.learner_config(m, 0).critic_input for m in ("gail", "bcgail")} == {"state"}
+    assert ReproduceConfig(out=str(out)).resolved().learner_config("bcgail", 1).critic_input == "cameras"
+    older = {k: getattr(config, k) for k in PLAN_KEYS if k != "critic_input"}  # a plan.json from before the setting
+    (out / "plan.json").write_text(json.dumps(older))
+    with pytest.raises(UsageError, match="critic_input: 'cameras' there, 'state' now"):
+        check_plan(config)
+    assert check_plan(ReproduceConfig(out=str(out)).resolved())["critic_input"] == "cameras"
+    with pytest.raises(UsageError, match="critic_input must be one of cameras, state"):
+        ReproduceConfig(out=str(out), critic_input="lidar").resolved()
+    assert _critic_input({}) == "the cameras (the paper)"
+    assert _critic_input({"critic_input": "state"}) == "privileged state (beyond the paper)"
+
+
 REPORTS = Path(__file__).resolve().parents[2] / "docs" / "reproduction"
 
 
@@ -260,6 +282,17 @@ def test_compare_puts_two_protocols_side_by_side_from_their_results(tmp_path):
     assert gail[2] == ms(p["gail"]["deterministic"]["paper_score"]) and gail[4] == "0/3 within 144,000"
     assert gail[5] == ms(d["gail"]["deterministic"]["paper_score"]) and gail[7].startswith("0/3 within 19,200")
     assert "schema `mjdrive-reproduction/1`" in text and "schema `mjdrive-reproduction/2`" in text
+
+
+def test_compare_labels_name_the_critic_only_where_the_folders_differ_in_it():
+    from mjdrive.bench.reproduce_compare import labels
+
+    paper = {"preset": "fast", "demo_protocol": "paper", "demo_noise": 0.01}
+    state = (Path("b"), {**paper, "critic_input": "state"})
+    assert labels([(Path("a"), paper), state]) == ["paper protocol (0.01), cameras critic",
+                                                   "paper protocol (0.01), state critic"]
+    assert labels([(Path("a"), paper), (Path("b"), {**paper, "demo_protocol": "dart", "demo_noise": 0.2})]) == [
+        "paper protocol (0.01)", "DART (0.2)"]
 
 
 def _summary_with(source: str, method: str, **fields) -> dict:
