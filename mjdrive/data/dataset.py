@@ -251,15 +251,22 @@ class DatasetWriter:
         self.partial = self.path.with_name(self.path.name + ".partial")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = _WriteGuard(self.partial)
-        self.f = h5py.File(self._file, "w")
-        self.f.attrs.update(format=FORMAT, format_version=VERSION if codec != "gzip" else 1, task=task,
-                            complete=False, mjdrive_version=mjdrive.__version__,
-                            **{k: v or "" for k, v in package_versions().items()},  # "": not installed
-                            town_spec=json.dumps(town_spec.to_dict()),
-                            camera_config=json.dumps(camera_config.to_dict() if cameras else None),
-                            expert_config=json.dumps(dataclasses.asdict(expert_config)))
-        if codec != "gzip":
-            self.f.attrs["camera_codec"] = codec
+        try:
+            self.f = h5py.File(self._file, "w")
+            self.f.attrs.update(format=FORMAT, format_version=VERSION if codec != "gzip" else 1, task=task,
+                                complete=False, mjdrive_version=mjdrive.__version__,
+                                **{k: v or "" for k, v in package_versions().items()},  # "": not installed
+                                town_spec=json.dumps(town_spec.to_dict()),
+                                camera_config=json.dumps(camera_config.to_dict() if cameras else None),
+                                expert_config=json.dumps(dataclasses.asdict(expert_config)))
+            if codec != "gzip":
+                self.f.attrs["camera_codec"] = codec
+        except BaseException:  # a SIGTERM or Ctrl-C while the file is being made leaves no part of it
+            if hasattr(self, "f"):
+                self.f.close()
+            self._file.close()
+            self.partial.unlink(missing_ok=True)
+            raise
         self.cameras = cameras
         self.codec, self.quality = codec, int(quality)
         self.checksums = checksums and codec != "gzip"
@@ -459,8 +466,9 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
     writer = DatasetWriter(out, task, t.cameras or CameraConfig(), t.network.spec, config, cameras,
                            codec=codec, quality=quality, checksums=checksums)
     total_infractions = 0
-    bar = tqdm(total=episodes, desc=f"record {task}", unit="episode", disable=not progress)
+    bar = None
     try:
+        bar = tqdm(total=episodes, desc=f"record {task}", unit="episode", disable=not progress)
         for k in range(episodes):
             expert = Expert(env, config, seed=seed + k)
             ts = env.reset()
@@ -487,7 +495,8 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
         writer.abort()
         raise
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
     return {"path": str(out), "episodes": episodes, "samples": writer.n,
             "size_mb": round(Path(out).stat().st_size / 1e6, 1), "infractions": total_infractions}
 

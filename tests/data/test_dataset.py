@@ -82,3 +82,18 @@ def test_interrupted_recording_leaves_no_file(tmp_path, monkeypatch):
     assert not out.exists() and not (tmp_path / "interrupted.h5.partial").exists()
     with pytest.raises(FileNotFoundError):
         DemoDataset(out)
+
+
+def test_an_interrupt_while_the_file_is_being_made_leaves_none_of_it(tmp_path, monkeypatch):
+    """A SIGTERM lands where it lands: here after the partial file exists, before recording starts
+    (the writer writes the versions of the packages into it; a loaded machine takes its time there)."""
+    import mjdrive.data.dataset as dsmod
+
+    def boom():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(dsmod, "package_versions", boom)
+    out = tmp_path / "interrupted.h5"
+    with pytest.raises(KeyboardInterrupt):
+        record("short_route", 1, out, cameras=False, progress=False)
+    assert list(tmp_path.iterdir()) == []
