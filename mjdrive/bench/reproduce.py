@@ -63,11 +63,15 @@ def ensure_dataset(config: ReproduceConfig, timings: Timings) -> Path:
         noise = ds.expert_config.get("steer_noise")
         have = (ds.task, (ds.camera_config or {}).get("width"), (ds.camera_config or {}).get("height"), ds.n_episodes,
                 noise)
+        privileged = "privileged" in ds.keys()
         ds.close()
         want = (config.task, *config.camera_size, config.demonstrations, config.demo_noise)
         if have != want:
             raise DatasetError(f"{path} holds (task, width, height, episodes, steering noise) {have}, this experiment "
                                f"needs {want}; delete it to record it again, or use another --out")
+        if config.critic_input == "state" and not privileged and any(m != "bc" for m in config.methods):
+            raise DatasetError(f"{path} stores no privileged state (recorded by an older mjdrive), which "
+                               "--critic-input state reads; delete it to record it again, or use another --out")
         print(f"      reusing {path}")
         return path
     with timings.timed("record"):

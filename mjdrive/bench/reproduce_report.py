@@ -240,8 +240,9 @@ def write_report(config, results: dict) -> list[Path]:
              f"({results['camera_size'][0]}x{results['camera_size'][1]} cameras)", "",
              f"mjdrive {results['mjdrive_version']}, commit `{results['git_commit']}`; {m['cpu']}, {m['cores']} cores; "
              f"learner on {results['device']}; {results['actors']} actors; {results['seeds']} seed(s); "
-             f"{results['demonstrations']} expert demonstrations ({_demo_protocol(results)}); GAIL / BC-GAIL critic on "
-             f"{_critic_input(results)}; budget "
+             f"{results['demonstrations']} expert demonstrations ({_demo_protocol(results)}); "
+             + (f"GAIL / BC-GAIL critic on {_critic_input(results)}; " if set(results["methods"]) - {"bc"} else "")
+             + "GAIL / BC-GAIL budget "
              f"{results['interactions']:,} interactions per run; time spent over all sittings "
              f"{results['total_time_s'] / 60:.1f} min; results.json schema `{results['schema']}`.", "",
              *([f"**Interim report**: {sum(r['finished'] for r in results['runs'])} of {len(results['runs'])} runs have "

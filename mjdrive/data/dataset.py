@@ -262,10 +262,7 @@ class DatasetWriter:
             if codec != "gzip":
                 self.f.attrs["camera_codec"] = codec
         except BaseException:  # a SIGTERM or Ctrl-C while the file is being made leaves no part of it
-            if hasattr(self, "f"):
-                self.f.close()
-            self._file.close()
-            self.partial.unlink(missing_ok=True)
+            self.abort()
             raise
         self.cameras = cameras
         self.codec, self.quality = codec, int(quality)
@@ -370,10 +367,13 @@ class DatasetWriter:
 
     def abort(self):
         try:
-            self.f.close()
-            self._file.close()
+            if hasattr(self, "f"):  # not there when opening it was interrupted
+                self.f.close()
         finally:
-            self.partial.unlink(missing_ok=True)
+            try:
+                self._file.close()
+            finally:
+                self.partial.unlink(missing_ok=True)
 
 
 class _WriteGuard:
@@ -463,11 +463,11 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
     if speed_pid is not None:
         config = dataclasses.replace(config, speed_pid=tuple(map(float, speed_pid)))
     t = env.task
-    writer = DatasetWriter(out, task, t.cameras or CameraConfig(), t.network.spec, config, cameras,
-                           codec=codec, quality=quality, checksums=checksums)
     total_infractions = 0
-    bar = None
-    try:
+    writer = bar = None
+    try:  # an interrupt anywhere from here on leaves no partial file (the writer cleans up its own opening)
+        writer = DatasetWriter(out, task, t.cameras or CameraConfig(), t.network.spec, config, cameras,
+                               codec=codec, quality=quality, checksums=checksums)
         bar = tqdm(total=episodes, desc=f"record {task}", unit="episode", disable=not progress)
         for k in range(episodes):
             expert = Expert(env, config, seed=seed + k)
@@ -492,7 +492,8 @@ def record(task: str, episodes: int, out, seed: int = 0, camera_size=(256, 144),
             bar.set_postfix(samples=writer.n)
         writer.close()
     except BaseException:
-        writer.abort()
+        if writer is not None:
+            writer.abort()
         raise
     finally:
         if bar is not None:

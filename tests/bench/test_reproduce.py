@@ -246,6 +246,27 @@ def test_the_critic_input_is_a_plan_setting_that_reaches_the_learners_and_the_re
     assert _critic_input({"critic_input": "state"}) == "privileged state (beyond the paper)"
 
 
+def test_a_reused_dataset_without_the_privileged_state_is_refused_for_the_state_critic(tmp_path):
+    import h5py
+
+    from mjdrive.bench.reproduce import Timings, ensure_dataset
+    from mjdrive.bench.reproduce_plan import ReproduceConfig, dataset_path
+    from mjdrive.data.dataset import DatasetError, record
+
+    config = ReproduceConfig(out=str(tmp_path / "exp"), demonstrations=1, critic_input="state").resolved()
+    path = dataset_path(config)
+    record(config.task, 1, path, seed=0, camera_size=config.camera_size, steer_noise=config.demo_noise, progress=False)
+    timings = Timings(tmp_path / "exp")
+    assert ensure_dataset(config, timings) == path  # reused as it is
+    with h5py.File(path, "a") as f:  # as a file recorded before the privileged state came
+        del f["observations/privileged"]
+        f.attrs.pop("checksums", None)
+    with pytest.raises(DatasetError, match="no privileged state.*--critic-input state.*delete it"):
+        ensure_dataset(config, timings)
+    for fine in ({"critic_input": "cameras"}, {"methods": ("bc",)}):  # nothing there reads it
+        assert ensure_dataset(ReproduceConfig(**{**vars(config), **fine}).resolved(), timings) == path
+
+
 REPORTS = Path(__file__).resolve().parents[2] / "docs" / "reproduction"
 
 
