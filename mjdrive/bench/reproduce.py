@@ -69,7 +69,7 @@ def ensure_dataset(config: ReproduceConfig, timings: Timings) -> Path:
         if have != want:
             raise DatasetError(f"{path} holds (task, width, height, episodes, steering noise) {have}, this experiment "
                                f"needs {want}; delete it to record it again, or use another --out")
-        if config.critic_input == "state" and not privileged and any(m != "bc" for m in config.methods):
+        if config.critic_input == "state" and not privileged and config.learners:
             raise DatasetError(f"{path} stores no privileged state (recorded by an older mjdrive), which "
                                "--critic-input state reads; delete it to record it again, or use another --out")
         print(f"      reusing {path}")
@@ -190,7 +190,7 @@ def _reproduce(config: ReproduceConfig, out: Path) -> dict:
 
     check_plan(config)
     timings = Timings(out)
-    learners = [m for m in config.methods if m != "bc"]
+    learners = config.learners
     stages = 1 + ("bc" in config.methods) + len(learners) + 2
     step = iter(range(1, stages + 1))
     if not config.train:

@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 
 from mjdrive.bench.reproduce_plan import METHODS, SCHEMA
-from mjdrive.bench.reproduce_report import NAMES, _paper, demo_protocol_of, first_full_route_cell, ms
+from mjdrive.bench.reproduce_report import NAMES, _paper, critic_input_of, demo_protocol_of, first_full_route_cell, ms
 from mjdrive.utils import atomic
 from mjdrive.utils.errors import MissingFileError, UsageError
 
@@ -63,7 +63,7 @@ class _Checker:
             self.of(results.get(key), str, key, "a string")
         self.of(results.get("interactions"), int, "interactions", "an integer")
         self.of(results.get("demo_protocol", "dart"), str, "demo_protocol", "a string")
-        self.of(results.get("critic_input", "cameras"), str, "critic_input", "a string")
+        self.of(critic_input_of(results), str, "critic_input", "a string")
         self.number(results.get("demo_noise", 0.2), "demo_noise")
         paper = self.of(results.get("paper"), dict, "paper", "an object")
         if self.number(paper.get("max"), "paper.max") <= 0:
@@ -138,13 +138,13 @@ def labels(experiments: list[tuple[Path, dict]]) -> list[str]:
     those differ, and where two would read the same, the folder (its name, or the path given if names
     repeat too)."""
     presets = {r["preset"] for _, r in experiments}
-    critics = {r.get("critic_input", "cameras") for _, r in experiments}
+    critics = {critic_input_of(r) for _, r in experiments}
     out = []
     for _, r in experiments:
         protocol, noise = demo_protocol_of(r)
         text = f"{PROTOCOL_NAMES.get(protocol, protocol)} ({noise:g})"
         text = f"{text}, {r['preset']}" if len(presets) > 1 else text
-        out.append(f"{text}, {r.get('critic_input', 'cameras')} critic" if len(critics) > 1 else text)
+        out.append(f"{text}, {critic_input_of(r)} critic" if len(critics) > 1 else text)
     names = [folder.name for folder, _ in experiments]
     return [f"{text} [{folder.name if names.count(folder.name) == 1 else folder}]" if out.count(text) > 1 else text
             for (folder, _), text in zip(experiments, out)]

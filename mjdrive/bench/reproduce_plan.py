@@ -104,6 +104,11 @@ class ReproduceConfig:
             raise UsageError("generalisation_routes, bc_samples_per_epoch and timesteps_per_update must be >= 0")
 
     @property
+    def learners(self) -> list[str]:
+        """The methods that train from interactions with a critic (GAIL, BC-GAIL): all but BC."""
+        return [m for m in self.methods if m != "bc"]
+
+    @property
     def demo_noise(self) -> float:
         """The expert's steering noise while recording (demo_protocol)."""
         return DEMO_PROTOCOLS[self.demo_protocol]

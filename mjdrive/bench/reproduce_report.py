@@ -38,10 +38,15 @@ def demo_protocol_of(results: dict) -> tuple[str, float]:
     return results.get("demo_protocol", "dart"), results.get("demo_noise", 0.2)
 
 
-def _critic_input(results: dict) -> str:
+def critic_input_of(results: dict) -> str:
     """What the GAIL / BC-GAIL critic saw (a results.json from before the setting: the cameras)."""
-    kind = results.get("critic_input", "cameras")
-    return "the cameras (the paper)" if kind == "cameras" else "privileged state (beyond the paper)"
+    return results.get("critic_input", "cameras")
+
+
+def _critic_input(results: dict) -> str:
+    """What the GAIL / BC-GAIL critic saw, in words."""
+    return ("the cameras (the paper)" if critic_input_of(results) == "cameras"
+            else "privileged state (beyond the paper)")
 
 
 def _demo_protocol(results: dict) -> str:
@@ -241,7 +246,7 @@ def write_report(config, results: dict) -> list[Path]:
              f"mjdrive {results['mjdrive_version']}, commit `{results['git_commit']}`; {m['cpu']}, {m['cores']} cores; "
              f"learner on {results['device']}; {results['actors']} actors; {results['seeds']} seed(s); "
              f"{results['demonstrations']} expert demonstrations ({_demo_protocol(results)}); "
-             + (f"GAIL / BC-GAIL critic on {_critic_input(results)}; " if set(results["methods"]) - {"bc"} else "")
+             + (f"GAIL / BC-GAIL critic on {_critic_input(results)}; " if config.learners else "")
              + "GAIL / BC-GAIL budget "
              f"{results['interactions']:,} interactions per run; time spent over all sittings "
              f"{results['total_time_s'] / 60:.1f} min; results.json schema `{results['schema']}`.", "",
