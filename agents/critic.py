@@ -12,6 +12,9 @@ Critic loss (minimised), as the authors' code (gail-carla, 1e4a437):
 - CT, the consistency term of CT-GAN as the authors wrote it: two dropout passes over the expert
   batch, ||D1 - D2|| + 0.1 * ||h1 - h2|| (h: the hidden layer), averaged; it needs dropout.
 - Each step's gradient is clipped to `max_grad_norm` (the authors: 0.5).
+- precision "bfloat16" runs the passes under torch's autocast, beyond the paper, for the camera
+  critic's cost (benchmarks/critic_step.py measures both); the parameters, Adam's state, the
+  gradient penalty's norm and the losses stay float32.
 
 Reward for the policy, from the raw D on its own samples: "softplus" -log(1 - sigmoid(D)) (default,
 the authors' final choice), "linear" D, or "sigmoid" sigmoid(D); the learner divides it by a
@@ -24,7 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from mjdrive.agents.gail import CRITIC_BOUNDS, REWARD_KINDS
+from mjdrive.agents.gail import CRITIC_BOUNDS, CRITIC_PRECISIONS, REWARD_KINDS
 from mjdrive.agents.networks import Discriminator, to_tensors
 from mjdrive.utils.errors import UsageError
 
@@ -82,7 +85,8 @@ class Critic:
 
     def __init__(self, height, width, hidden: int, lr: float, betas, gp_weight: float, reward: str,
                  device="cpu", eps: float = 1e-8, bound: str = "tanh", dropout: float = 0.0, ct_weight: float = 0.0,
-                 max_grad_norm: float = 0.0, target_encoding: str = "linear", privileged: bool = False):
+                 max_grad_norm: float = 0.0, target_encoding: str = "linear", privileged: bool = False,
+                 precision: str = "float32"):
         if reward not in REWARDS:
             raise UsageError(f"critic reward must be one of {', '.join(REWARDS)}, got {reward!r}")
         if bound not in BOUNDS:
@@ -90,7 +94,10 @@ class Critic:
         if ct_weight and not dropout:
             raise UsageError("the consistency term compares two dropout passes: give the critic dropout > 0 "
                              "or set its weight to 0")
+        if precision not in CRITIC_PRECISIONS:
+            raise UsageError(f"critic precision must be one of {', '.join(CRITIC_PRECISIONS)}, got {precision!r}")
         self.net = Discriminator(height, width, hidden, target_encoding, dropout, privileged).to(device)
+        self.bfloat16 = precision == "bfloat16"
         self.keys = self.net.encoder.keys  # what it reads of an observation (a state critic: no cameras)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=lr, betas=tuple(betas), eps=eps)
         self.gp_weight, self.reward_kind, self.device = gp_weight, reward, device
@@ -114,11 +121,12 @@ class Critic:
         self.net.train()
         e_in = self._inputs(expert_obs, expert_actions)
         p_in = self._inputs(policy_obs, policy_actions)
-        d_expert, d_policy = self.net.score(*e_in), self.net.score(*p_in)
-        wasserstein = self.bound(d_expert).mean() - self.bound(d_policy).mean()
-        gp = gradient_penalty(self.net.score, e_in, p_in, generator)
-        ct = consistency_term(self.net, e_in) if self.ct_weight else torch.zeros(())
-        loss = -wasserstein + self.gp_weight * gp + self.ct_weight * ct
+        with self._autocast():
+            d_expert, d_policy = self.net.score(*e_in).float(), self.net.score(*p_in).float()
+            wasserstein = self.bound(d_expert).mean() - self.bound(d_policy).mean()
+            gp = gradient_penalty(self.net.score, e_in, p_in, generator)
+            ct = consistency_term(self.net, e_in) if self.ct_weight else torch.zeros(())
+            loss = -wasserstein + self.gp_weight * gp.float() + self.ct_weight * ct.float()
         self.optimizer.zero_grad()
         loss.backward()
         if self.max_grad_norm:
@@ -126,6 +134,9 @@ class Critic:
         self.optimizer.step()
         return {"critic_loss": loss.item(), "wasserstein": wasserstein.item(), "gradient_penalty": gp.item(),
                 "consistency_term": ct.item(), "d_expert": d_expert.mean().item(), "d_policy": d_policy.mean().item()}
+
+    def _autocast(self):
+        return torch.autocast(torch.device(self.device).type, dtype=torch.bfloat16, enabled=self.bfloat16)
 
     @torch.no_grad()
     def scores(self, obs: dict, actions, batch_size: int = 512) -> np.ndarray:
@@ -135,10 +146,11 @@ class Critic:
         n = len(actions)
         out = np.empty(n, dtype=np.float32)
         for i in range(0, n, batch_size):
-            d = self.net(to_tensors({k: v[i:i + batch_size] for k, v in obs.items()}, self.device),
-                         torch.as_tensor(np.asarray(actions[i:i + batch_size]), dtype=torch.float32,
-                                         device=self.device))
-            out[i:i + batch_size] = d.cpu().numpy()
+            with self._autocast():
+                d = self.net(to_tensors({k: v[i:i + batch_size] for k, v in obs.items()}, self.device),
+                             torch.as_tensor(np.asarray(actions[i:i + batch_size]), dtype=torch.float32,
+                                             device=self.device))
+            out[i:i + batch_size] = d.float().cpu().numpy()
         return out
 
     def rewards(self, obs: dict, actions, batch_size: int = 512) -> np.ndarray:

@@ -17,6 +17,7 @@ REWARD_KINDS = ("softplus", "linear", "sigmoid")
 CRITIC_BOUNDS = ("tanh", "none")
 CRITIC_ACTIONS = ("executed", "labels")
 CRITIC_INPUTS = ("cameras", "state")
+CRITIC_PRECISIONS = ("float32", "bfloat16")
 # The settings of the first version here, before the authors' recipe: every change of the issue "GAIL
 # that learns" switched off. `GAILConfig(**FIRST_VERSION)` (BCGAILConfig: also FIRST_VERSION_ALPHA)
 # trains exactly as that version did; the ablation adds the changes back one at a time.
@@ -134,6 +135,10 @@ class GAILConfig(PPOConfig):
     error against the route, the distance to the next junction; the action) while the policy still drives from its
     observation, as the privileged teachers of LBC and Roach and hGAIL's bird's-eye critic. It needs a dataset
     with the privileged state (`mjdrive record` writes it) and makes the critic's steps nearly free."""
+    critic_precision: str = "float32"
+    """The critic's arithmetic: float32, or bfloat16 (torch's autocast; the parameters and Adam stay float32), beyond
+    the paper, for the camera critic's cost on CPUs with AVX512-BF16 and on GPUs (benchmarks/critic_step.py).
+    Off by default: no run here has measured what it does to learning."""
 
     def validate(self):
         super().validate()
@@ -142,7 +147,7 @@ class GAILConfig(PPOConfig):
         if self.reward not in REWARD_KINDS:
             raise UsageError(f"reward must be one of {', '.join(REWARD_KINDS)}, got {self.reward!r}")
         for name, allowed in (("critic_bound", CRITIC_BOUNDS), ("critic_actions", CRITIC_ACTIONS),
-                              ("critic_input", CRITIC_INPUTS)):
+                              ("critic_input", CRITIC_INPUTS), ("critic_precision", CRITIC_PRECISIONS)):
             if getattr(self, name) not in allowed:
                 raise UsageError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         for name in ("critic_updates", "critic_batch", "critic_epochs", "critic_warmup_epochs",

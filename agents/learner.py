@@ -82,7 +82,8 @@ RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_
 # settings added after checkpoints were written, with the value under which those trained
 ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED, "critic_input": "cameras", "threads": 0, "inference_threads": 0,
                "overlap": False, "log_std_anneal": 0, "log_std_max_final": LOG_STD_UNBOUNDED, "lr_anneal": 0,
-               "warp_device": "", "stop_score": 0.0, "recipe": "paper"}
+               "warp_device": "", "stop_score": 0.0, "recipe": "paper",
+               "critic_precision": "float32"}
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
@@ -201,7 +202,7 @@ def make_critic(config: GAILConfig, height, width, device="cpu") -> Critic:
                   config.reward, device, eps=config.critic_eps, bound=config.critic_bound,
                   dropout=config.critic_dropout, ct_weight=config.critic_ct_weight,
                   max_grad_norm=config.critic_max_grad_norm, target_encoding=config.target_encoding,
-                  privileged=privileged_critic(config))
+                  privileged=privileged_critic(config), precision=config.critic_precision)
 
 
 def init_policy(policy: PolicyNetwork, state: dict) -> list[str]:

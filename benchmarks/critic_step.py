@@ -9,7 +9,9 @@ the next ones as the policy batch. Reported per step (s), median of `--repeats`:
   penalty      the gradient penalty: a forward pass on the mixes and its double backward
   consistency  the consistency term: two dropout passes over the expert batch and their backward
 for agents/networks.Dropout (the learner's) and for torch.nn.Dropout (the baseline), and the
-ratio of their steps.
+ratio of their steps; then the learner's critic with --critic-precision bfloat16 (torch's
+autocast) against float32: the ratio of their steps and how far its D moves from
+float32's after the same steps on the same batches.
 
 Usage: python benchmarks/critic_step.py --dataset data/short_fast.h5 [--preset fast]
            [--critic-input cameras|state] [--batch 128] [--repeats 3] [--json out.json]
@@ -18,6 +20,7 @@ Usage: python benchmarks/critic_step.py --dataset data/short_fast.h5 [--preset f
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -52,13 +55,16 @@ def measure(critic, e_obs, e_act, p_obs, p_act, repeats: int) -> dict:
     def wasserstein():
         critic.net.train()
         ei, pi = critic._inputs(e_obs, e_act), critic._inputs(p_obs, p_act)
-        (critic.net.score(*ei).mean() - critic.net.score(*pi).mean()).backward()
+        with critic._autocast():
+            (critic.net.score(*ei).mean() - critic.net.score(*pi).mean()).backward()
 
     def penalty():
-        gradient_penalty(critic.net.score, critic._inputs(e_obs, e_act), critic._inputs(p_obs, p_act)).backward()
+        with critic._autocast():
+            gradient_penalty(critic.net.score, critic._inputs(e_obs, e_act), critic._inputs(p_obs, p_act)).backward()
 
     def consistency():
-        consistency_term(critic.net, critic._inputs(e_obs, e_act)).backward()
+        with critic._autocast():
+            consistency_term(critic.net, critic._inputs(e_obs, e_act)).backward()
 
     return {"step_s": timed(lambda: critic.update(p_obs, p_act, e_obs, e_act), repeats),
             "wasserstein_s": timed(wasserstein, repeats), "penalty_s": timed(penalty, repeats),
@@ -82,23 +88,33 @@ def main():
         raise SystemExit(f"{args.dataset} has {expert.n} samples; --batch {args.batch} needs {2 * args.batch}")
     e_obs, e_act = expert.take(np.arange(args.batch), "executed")
     p_obs, p_act = expert.take(np.arange(args.batch, 2 * args.batch), "executed")
-    rows = {}
-    for kind in ("mjdrive", "torch"):
+    rows, critics = {}, {}
+    for kind in ("mjdrive", "torch", "bfloat16"):
         torch.manual_seed(0)
-        critic = make_critic(config, h, w)
+        critic = critics[kind] = make_critic(dataclasses.replace(
+            config, critic_precision="bfloat16" if kind == "bfloat16" else "float32"), h, w)
         if kind == "torch":
             with_torch_dropout(critic)
         rows[kind] = measure(critic, e_obs, e_act, p_obs, p_act, args.repeats)
         r = rows[kind]
-        print(f"{kind:7s} dropout | step {r['step_s']:.3f} s | wasserstein {r['wasserstein_s']:.3f} s | "
+        label = "mjdrive dropout, bfloat16" if kind == "bfloat16" else f"{kind} dropout"
+        print(f"{label:25s} | step {r['step_s']:.3f} s | wasserstein {r['wasserstein_s']:.3f} s | "
               f"penalty {r['penalty_s']:.3f} s | consistency {r['consistency_s']:.3f} s", flush=True)
     speedup = rows["torch"]["step_s"] / rows["mjdrive"]["step_s"]
     print(f"critic step, torch.nn.Dropout / agents.networks.Dropout: {speedup:.2f}x "
           f"({args.preset} preset, {args.critic_input} critic, batch {args.batch} + {args.batch})")
+    bf16_speedup = rows["mjdrive"]["step_s"] / rows["bfloat16"]["step_s"]
+    # the same weights and the same steps (measure's 2 + 3 * repeats updates each), D compared on both batches
+    d32 = critics["mjdrive"].scores(p_obs, p_act)
+    d16 = critics["bfloat16"].scores(p_obs, p_act)
+    d_error = float(np.abs(d16 - d32).max() / max(np.abs(d32).mean(), 1e-12))
+    print(f"critic step, float32 / bfloat16: {bf16_speedup:.2f}x; after the same steps bfloat16's D differs from "
+          f"float32's by at most {d_error:.1%} of its mean size")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"preset": args.preset, "critic_input": args.critic_input, "batch": args.batch, **rows,
-                       "speedup": speedup}, f, indent=1, allow_nan=False)
+                       "speedup": speedup, "bfloat16_speedup": bf16_speedup, "bfloat16_d_error": d_error},
+                      f, indent=1, allow_nan=False)
 
 
 if __name__ == "__main__":

@@ -14,12 +14,14 @@ For each actor count N (and the chosen preset and algorithm), on the same machin
              and below 1 with --overlap (collection beside the update)
 
 `--critic-input cameras state` measures the paper's camera critic and the privileged state critic
-(the dataset must hold the privileged state: record it with this mjdrive); `--overlap` adds a loop
+(the dataset must hold the privileged state: record it with this mjdrive), `--critic-precision
+float32 bfloat16` each critic in both arithmetics (GAILConfig.critic_precision); `--overlap` adds a loop
 with --overlap to each row. Threads are the learner's defaults (agents/threads.py) unless
 `--threads` / `--inference-threads` are given.
 
 Usage: python benchmarks/train_throughput.py --dataset data/short_fast.h5 [--preset fast|paper|state]
-           [--algorithm ppo|gail|bcgail] [--actors 1 2 10] [--critic-input cameras state] [--overlap]
+           [--algorithm ppo|gail|bcgail] [--actors 1 2 10] [--critic-input cameras state]
+           [--critic-precision float32 bfloat16] [--overlap]
            [--updates 2] [--json out.json]
 """
 
@@ -36,7 +38,7 @@ import torch
 
 from mjdrive.actors.local import Actors
 from mjdrive.agents.bcgail import BCGAILConfig
-from mjdrive.agents.gail import GAILConfig
+from mjdrive.agents.gail import CRITIC_PRECISIONS, GAILConfig
 from mjdrive.agents.learner import (ExpertData, actor_specs, camera_dict, critic_rewards, critic_update, make_critic,
                                     make_policy, ppo_update, train)
 from mjdrive.agents.networks import to_tensors
@@ -47,10 +49,10 @@ from mjdrive.agents.threads import inference_threads, torch_threads, update_thre
 CONFIGS = {"ppo": PPOConfig, "gail": GAILConfig, "bcgail": BCGAILConfig}
 
 
-def measure(cls, n: int, args, critic_input: str | None) -> dict:
+def measure(cls, n: int, args, critic_input: str | None, precision: str = "float32") -> dict:
     extra = dict(threads=args.threads, inference_threads=args.inference_threads)
     if critic_input is not None:
-        extra["critic_input"] = critic_input
+        extra.update(critic_input=critic_input, critic_precision=precision)
     config = cls(dataset=args.dataset, preset=args.preset, actors=n, eval_every=0,
                  timesteps_per_update=args.timesteps, out="", **extra).resolved()
     camera = camera_dict(config)
@@ -104,6 +106,7 @@ def measure(cls, n: int, args, critic_input: str | None) -> dict:
         update = time.perf_counter() - t0
     parts_s = steps * (env_step + inference) + update
     row = {"actors": n, "preset": args.preset, "algorithm": args.algorithm, "critic_input": critic_input,
+           "critic_precision": precision if critic_input is not None else None,
            "T": config.timesteps_per_update, "env_steps_per_s": n / env_step, "inference_ms": 1e3 * inference,
            "inference_one_ms": 1e3 * inference_one, "update_s": update, "critic_s": critic_s, "parts_s": parts_s}
     for overlap in (False, True) if args.overlap else (False,):
@@ -144,19 +147,24 @@ def main():
     ap.add_argument("--timesteps", type=int, default=2400)
     ap.add_argument("--updates", type=int, default=3, help="updates per loop; the first is not averaged")
     ap.add_argument("--critic-input", nargs="+", default=["cameras"], choices=("cameras", "state"))
+    ap.add_argument("--critic-precision", nargs="+", default=["float32"], choices=CRITIC_PRECISIONS,
+                    help="each critic's arithmetic (float32 bfloat16: both, in one run)")
     ap.add_argument("--overlap", action="store_true", help="also time each loop with --overlap")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--inference-threads", type=int, default=0)
     ap.add_argument("--json")
     args = ap.parse_args()
     rows = []
-    inputs = args.critic_input if args.algorithm != "ppo" else [None]
+    critics = [(c, p) for c in args.critic_input for p in args.critic_precision] if args.algorithm != "ppo" \
+        else [(None, "float32")]
     for n in args.actors:
-        for critic_input in inputs:
-            r = measure(CONFIGS[args.algorithm], n, args, critic_input)
+        for critic_input, precision in critics:
+            r = measure(CONFIGS[args.algorithm], n, args, critic_input, precision)
             rows.append(r)
             s = r["loop_split_s"]
-            print(f"{n:3d} actors{'' if critic_input is None else ', ' + critic_input + ' critic'} | "
+            named = "" if critic_input is None else f", {critic_input} critic" + (
+                f" ({precision})" if len(args.critic_precision) > 1 else "")
+            print(f"{n:3d} actors{named} | "
                   f"env {r['env_steps_per_s']:7.1f} steps/s | inference {r['inference_ms']:6.2f} ms "
                   f"(batch of 1: {r['inference_one_ms']:.2f} ms; in the loop {r['loop_policy_ms']:.2f} ms, "
                   f"{r['inference_in_loop_vs_alone']:.2f}x, {r['loop_inference_ms']:.2f} ms with its bookkeeping) | update {r['update_s']:6.1f} s "

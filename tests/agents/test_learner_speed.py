@@ -11,7 +11,7 @@ import torch
 
 from mjdrive.agents.critic import Critic
 from mjdrive.agents.gail import GAILConfig
-from mjdrive.agents.learner import ExpertData, actor_specs, make_critic, train
+from mjdrive.agents.learner import ExpertData, actor_specs, camera_dict, make_critic, train
 from mjdrive.agents.networks import Dropout
 from mjdrive.agents.ppo import PPOConfig
 from mjdrive.agents.threads import available_cores, inference_threads, torch_threads, update_threads
@@ -188,3 +188,39 @@ def test_critic_dropout_draws_from_the_global_generator_so_checkpoints_replay_it
     torch.manual_seed(5)
     again = critic.net.train().score_and_hidden(*critic._inputs(obs, act))[1]
     assert torch.equal(first, again)
+
+
+@pytest.fixture(scope="module")
+def camera_frames(tmp_path_factory):
+    from mjdrive.data.dataset import record
+
+    path = tmp_path_factory.mktemp("frames") / "fast.h5"
+    record("short_route", 1, path, camera_size=(96, 54), steer_noise=0.2, progress=False)
+    config = GAILConfig(dataset=str(path), preset="fast").resolved()
+    return config, ExpertData(str(path), camera_dict(config), need_executed=True)
+
+
+def test_a_bfloat16_camera_critic_runs_in_bfloat16_and_trains_as_the_float32_one(camera_frames):
+    config, expert = camera_frames
+    e_obs, e_act = expert.take(np.arange(0, 64), "executed")
+    p_obs, p_act = expert.take(np.arange(expert.n - 64, expert.n), "executed")
+    critics, losses = {}, {}
+    for precision in ("float32", "bfloat16"):
+        torch.manual_seed(0)
+        critic = critics[precision] = make_critic(dataclasses.replace(config, critic_precision=precision), 54, 96)
+        losses[precision] = [critic.update(p_obs, p_act, e_obs, e_act)["critic_loss"] for _ in range(3)]
+    half = critics["bfloat16"]
+    with half._autocast():
+        d = half.net.score(*half._inputs(e_obs, e_act))
+    assert d.dtype == torch.bfloat16  # the passes run in bfloat16, not float32 under another name
+    assert all(p.dtype == torch.float32 for p in half.net.parameters())  # Adam keeps float32 weights
+    np.testing.assert_allclose(losses["bfloat16"], losses["float32"], rtol=0.02)
+    d32, d16 = critics["float32"].scores(p_obs, p_act), half.scores(p_obs, p_act)
+    assert d16.dtype == np.float32
+    assert np.abs(d16 - d32).max() < 0.1 * np.abs(d32).mean() + 1e-3
+    assert not np.array_equal(d16, d32)
+
+
+def test_an_unknown_critic_precision_is_refused_with_the_choices():
+    with pytest.raises(UsageError, match="critic_precision must be one of float32, bfloat16"):
+        GAILConfig(dataset="x.h5", critic_precision="float16").resolved()
