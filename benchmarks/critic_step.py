@@ -104,7 +104,8 @@ def main():
     print(f"critic step, torch.nn.Dropout / agents.networks.Dropout: {speedup:.2f}x "
           f"({args.preset} preset, {args.critic_input} critic, batch {args.batch} + {args.batch})")
     bf16_speedup = rows["mjdrive"]["step_s"] / rows["bfloat16"]["step_s"]
-    # the same weights and the same steps (measure's 2 + 3 * repeats updates each), D compared on both batches
+    # the same initial weights, dropout masks and penalty mixes (the same global-seed draws in the same order) and
+    # measure's 1 + repeats updates each; D compared on the policy batch
     d32 = critics["mjdrive"].scores(p_obs, p_act)
     d16 = critics["bfloat16"].scores(p_obs, p_act)
     d_error = float(np.abs(d16 - d32).max() / max(np.abs(d32).mean(), 1e-12))
