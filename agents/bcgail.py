@@ -36,8 +36,10 @@ class BCGAILConfig(GAILConfig):
     """Expert samples per BC minibatch; 0: the PPO minibatch size."""
 
     def default_recipe(self) -> str:
-        """Table I on every preset: GAIL's measured recipe is not yet measured with the BC term."""
-        return "paper"
+        """paper-annealed with the cameras, where BC-GAIL kept the short route on 3 of 3 seeds with it and on
+        none with Table I's (fast preset, the privileged state critic); Table I's with --preset state, where
+        it drove 80 / 80 on 3 of 3 seeds and paper-annealed is not measured."""
+        return "paper" if self.preset == "state" else "paper-annealed"
 
     def validate(self):
         super().validate()

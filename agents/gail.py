@@ -43,7 +43,17 @@ RECIPES = {
     "sb3-annealed": dict(lr=3e-4, epochs=10, minibatch_size=64, clip=0.2, log_std=(-1.0, -1.0), learn_log_std=True,
                          log_std_max=-1.0, log_std_anneal=100_000, log_std_max_final=-2.0, lr_anneal=151_200,
                          value_head="separate"),
+    "paper-annealed": dict(lr=1e-4, epochs=4, minibatch_size=0, clip=0.1, log_std=(-2.0, -2.0), learn_log_std=True,
+                           log_std_max=-2.0, log_std_anneal=50_000, log_std_max_final=-3.0, lr_anneal=74_400,
+                           value_head="shared"),
 }
+# paper-annealed: measured here with BC-GAIL at the fast preset (docs/reproduction/ablation.md, rows "the throttle's
+# std and the two anneals": 80 / 80 on 3 of 3 seeds, every final policy 80 deterministic and 80.0 stochastic, where
+# Table I's ended at 53-54): Table I's PPO and network, a log-std learned from e^-2 on both actions (the throttle's
+# e^-3.2 could not slow for the turn) whose bound narrows from -2 to -3 over 50,000 interactions, the lr annealed to
+# 0 over the short route's 74,400. Its schedules are in interactions: on the long routes they are stretched to the
+# long route's 750,000-interaction budget (issue "the paper's headline"), a choice not yet measured there.
+RECIPE_LONG = {"paper-annealed": dict(log_std_anneal=500_000, lr_anneal=750_000)}
 
 
 @dataclasses.dataclass
@@ -59,36 +69,42 @@ class GAILConfig(PPOConfig):
     critic_betas: tuple[float, float] = (0.9, 0.99)
     """Adam betas of the critic (the authors' code)."""
     recipe: str = ""
-    """The PPO and policy settings that the options whose default is none take (RECIPES): paper (Table I) or
-    sb3-annealed (measured here, docs/reproduction/ablation.md); empty: sb3-annealed with --preset state, where
-    it drove the short route 80 / 80 on 3 of 3 seeds and Table I's on none, paper with the cameras (not yet
-    measured there)."""
+    """The PPO and policy settings that the options whose default is none take (RECIPES): paper (Table I),
+    sb3-annealed or paper-annealed (both measured here, docs/reproduction/ablation.md); empty: GAIL takes
+    sb3-annealed with --preset state, where it drove the short route 80 / 80 on 3 of 3 seeds and Table I's on
+    none, and paper with the cameras (not yet measured there); BC-GAIL takes paper-annealed with the cameras."""
     lr: float | None = None
-    """Adam learning rate of the policy; none: the recipe's (paper: Table I's 1e-4; sb3-annealed: 3e-4)."""
+    """Adam learning rate of the policy; none: the recipe's (paper, paper-annealed: Table I's 1e-4;
+    sb3-annealed: 3e-4)."""
     epochs: int | None = None
-    """PPO epochs over each rollout; none: the recipe's (paper: Table I's 4; sb3-annealed: 10)."""
+    """PPO epochs over each rollout; none: the recipe's (paper, paper-annealed: Table I's 4; sb3-annealed: 10)."""
     minibatch_size: int | None = None
-    """Samples per gradient step; none: the recipe's (paper: 0, Table I's 300 (short) / 900 (long); sb3-annealed: 64)."""
+    """Samples per gradient step; none: the recipe's (paper, paper-annealed: 0, Table I's 300
+    (short) / 900 (long); sb3-annealed: 64)."""
     clip: float | None = None
-    """Clipping range of the probability ratio; none: the recipe's (paper: Table I's 0.1; sb3-annealed: 0.2)."""
+    """Clipping range of the probability ratio; none: the recipe's (paper, paper-annealed: Table I's 0.1;
+    sb3-annealed: 0.2)."""
     log_std: tuple[float, float] | None = None
     """Log-std of the Gaussian policy, steer and throttle (its start when learned); none: the recipe's (paper:
-    the paper's fixed -2, -3.2; sb3-annealed: -1, -1)."""
+    the paper's fixed -2, -3.2; sb3-annealed: -1, -1; paper-annealed: -2, -2)."""
     learn_log_std: bool | None = None
-    """Learn the log-std by gradient; none: the recipe's (paper: off, the paper's fixed one; sb3-annealed: on)."""
+    """Learn the log-std by gradient; none: the recipe's (paper: off, the paper's fixed one; the
+    annealed ones: on)."""
     log_std_max: float | None = None
-    """Upper bound of a learned log-std (see PPO's); none: the recipe's (paper: 2, unbounded; sb3-annealed: -1)."""
+    """Upper bound of a learned log-std (see PPO's); none: the recipe's (paper: 2, unbounded; sb3-annealed: -1;
+    paper-annealed: -2)."""
     log_std_anneal: int | None = None
     """Interactions over which the bound moves to --log-std-max-final; none: the recipe's (paper: 0;
-    sb3-annealed: 100,000)."""
+    sb3-annealed: 100,000; paper-annealed: 50,000 on the short route, 500,000 on the long ones)."""
     log_std_max_final: float | None = None
-    """The log-std bound after --log-std-anneal; none: the recipe's (paper: 2; sb3-annealed: -2)."""
+    """The log-std bound after --log-std-anneal; none: the recipe's (paper: 2; sb3-annealed: -2; paper-annealed: -3)."""
     lr_anneal: int | None = None
     """Interactions over which the lr falls linearly to 0; none: the recipe's (paper: 0, constant;
-    sb3-annealed: 151,200, its measured budget: a longer run stops learning there)."""
+    sb3-annealed: 151,200, its measured budget: a longer run stops learning there; paper-annealed: 74,400 on the
+    short route, its measured budget, 750,000 on the long ones)."""
     value_head: str | None = None
     """shared: the paper's network (one hidden layer, linear value head); separate: the value has its own; none:
-    the recipe's (paper: shared; sb3-annealed: separate)."""
+    the recipe's (paper, paper-annealed: shared; sb3-annealed: separate)."""
     readout: str = "expected"
     """What the deterministic policy drives: expected, E[clip(N(mean, std))], the mean of what the car
     executes (a GAIL policy slows for the turn by putting its throttle mean at 0 and driving on its
@@ -174,8 +190,8 @@ class GAILConfig(PPOConfig):
         name = self.recipe or self.default_recipe()
         if name not in RECIPES:
             raise UsageError(f"recipe must be one of {', '.join(RECIPES)}, got {name!r}")
-        return dataclasses.replace(self, recipe=name, **{k: v for k, v in RECIPES[name].items()
-                                                         if getattr(self, k) is None})
+        values = RECIPES[name] if self.task == "short_route" else {**RECIPES[name], **RECIPE_LONG.get(name, {})}
+        return dataclasses.replace(self, recipe=name, **{k: v for k, v in values.items() if getattr(self, k) is None})
 
     def resolved(self):
         out = super(GAILConfig, self.with_recipe()).resolved()

@@ -16,11 +16,11 @@ METHODS = ("bc", "gail", "bcgail")
 SCHEMA = "mjdrive-reproduction/2"  # 2: a run's "trained" is {"count", "unit"}, its evaluations' folder beside it
 # Fixed across sittings: changing one would mix incomparable runs in one report.
 PLAN_KEYS = ("task", "preset", "actors", "demonstrations", "demo_protocol", "bc_epochs", "eval_episodes",
-             "generalisation_routes", "timesteps_per_update", "critic_input")
+             "generalisation_routes", "timesteps_per_update", "critic_input", "recipe")
 # how the expert's demonstrations are recorded: the steering noise it drives with (the label stays clean)
 DEMO_PROTOCOLS = {"paper": 0.01, "dart": 0.2}
 # plan.json files written before a setting existed: what those experiments ran with
-PLAN_DEFAULTS_BEFORE = {"demo_protocol": "dart", "critic_input": "cameras"}
+PLAN_DEFAULTS_BEFORE = {"demo_protocol": "dart", "critic_input": "cameras", "recipe": "paper"}
 DEFAULT_INTERACTIONS = {"short_route": 200_000, "long_route": 1_500_000}
 
 
@@ -62,6 +62,10 @@ class ReproduceConfig:
     """What GAIL's and BC-GAIL's critic sees: cameras (the paper) or state (beyond the paper: privileged
     low-dimensional state while the policy drives from the cameras; its steps cost ~1/200 of the camera
     critic's here, docs/learner_speed.md). The demonstrations carry both."""
+    recipe: str = ""
+    """GAIL's and BC-GAIL's PPO and policy settings (`mjdrive train --recipe`: paper, sb3-annealed,
+    paper-annealed); empty: each learner's default with the cameras (GAIL: paper, Table I; BC-GAIL:
+    paper-annealed, measured here). Experiments begun before this setting ran paper."""
     train: bool = True
     """--no-train: record and train nothing; evaluate the runs that have finished their budget and
     report them, with the unfinished ones listed at their progress (an interim report)."""
@@ -91,6 +95,11 @@ class ReproduceConfig:
 
         if self.critic_input not in CRITIC_INPUTS:
             raise UsageError(f"critic_input must be one of {', '.join(CRITIC_INPUTS)}, got {self.critic_input!r}")
+        from mjdrive.agents.gail import RECIPES
+
+        if self.recipe and self.recipe not in RECIPES:
+            raise UsageError(f"recipe must be one of {', '.join(RECIPES)} (or empty: each learner's default), "
+                             f"got {self.recipe!r}")
         if self.demo_protocol not in DEMO_PROTOCOLS:
             raise UsageError(f"demo_protocol must be one of {', '.join(DEMO_PROTOCOLS)}, got {self.demo_protocol!r}")
         if self.preset not in PRESETS or self.preset == "state":
@@ -120,7 +129,8 @@ class ReproduceConfig:
         return PRESETS[self.preset]
 
     def learner_config(self, method: str, seed: int):
-        """The GAIL or BC-GAIL config of one run: Table I, with this experiment's budget."""
+        """The GAIL or BC-GAIL config of one run: the learner's defaults or --recipe, with this experiment's
+        budget."""
         from mjdrive.agents.bcgail import BCGAILConfig
         from mjdrive.agents.gail import GAILConfig
 
@@ -128,7 +138,7 @@ class ReproduceConfig:
         return cls(task=self.task, out=str(run_dir(self, method, seed)), dataset=str(dataset_path(self)),
                    preset=self.preset, actors=self.actors, interactions=self.interactions, seed=seed,
                    device=self.device, timesteps_per_update=self.timesteps_per_update, backend=self.backend,
-                   ray_address=self.ray_address, critic_input=self.critic_input).resolved()
+                   ray_address=self.ray_address, critic_input=self.critic_input, recipe=self.recipe).resolved()
 
     def bc_config(self, seed: int):
         from mjdrive.agents.bc import BCConfig

@@ -136,7 +136,9 @@ def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> 
             "camera_size": list(config.camera_size), "methods": list(config.methods), "seeds": config.seeds,
             "interactions": config.interactions, "actors": config.actors, "device": config.device,
             "demonstrations": config.demonstrations, "demo_protocol": config.demo_protocol,
-            "demo_noise": config.demo_noise, "critic_input": config.critic_input, "mjdrive_version": mjdrive.__version__,
+            "demo_noise": config.demo_noise, "critic_input": config.critic_input,
+            "recipes": {m: config.learner_config(m, 0).recipe for m in config.learners},
+            "mjdrive_version": mjdrive.__version__,
             "git_commit": git_commit(), "machine": machine, "timings_s": timings,
             "total_time_s": round(time_spent(timings, runs), 1),
             "complete": all(r["finished"] and r["deterministic"] is not None for r in runs),
@@ -247,6 +249,7 @@ def write_report(config, results: dict) -> list[Path]:
              f"learner on {results['device']}; {results['actors']} actors; {results['seeds']} seed(s); "
              f"{results['demonstrations']} expert demonstrations ({_demo_protocol(results)}); "
              + (f"GAIL / BC-GAIL critic on {_critic_input(results)}; " if config.learners else "")
+             + "".join(f"{NAMES[m]} recipe `{r}`; " for m, r in results.get("recipes", {}).items())
              + "GAIL / BC-GAIL budget "
              f"{results['interactions']:,} interactions per run; time spent over all sittings "
              f"{results['total_time_s'] / 60:.1f} min; results.json schema `{results['schema']}`.", "",

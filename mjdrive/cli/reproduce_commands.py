@@ -13,7 +13,7 @@ from mjdrive.cli.output import report_written
 
 def add_parser(sub) -> None:
     """`mjdrive reproduce TASK --out DIR ...`, one option per ReproduceConfig field."""
-    from mjdrive.agents.gail import CRITIC_INPUTS
+    from mjdrive.agents.gail import CRITIC_INPUTS, RECIPES
 
     p = sub.add_parser("reproduce", help="the paper's experiment on one route: BC, GAIL, BC-GAIL over seeds, "
                        "report and figures (resumable)",
@@ -21,7 +21,7 @@ def add_parser(sub) -> None:
     p.add_argument("task", choices=TASKS, help=field_docs(ReproduceConfig)["task"])
     add_config_arguments(p, ReproduceConfig, skip=("task",),
                          choices={"methods": METHODS, "preset": ("fast", "paper"), "demo_protocol": tuple(DEMO_PROTOCOLS),
-                                  "critic_input": CRITIC_INPUTS})
+                                  "critic_input": CRITIC_INPUTS, "recipe": tuple(RECIPES)})
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("compare", help="`mjdrive reproduce` folders of one route side by side (e.g. the paper's and "

@@ -18,7 +18,8 @@ DEFAULTS = {  # where the defaults come from, for each learner's --help
     "ppo": "Defaults: SB3's PPO settings where Table I's did not learn (each option says which).",
     "gail": "Defaults: the paper's Table I with the cameras; with --preset state the recipe measured here "
             "(--recipe sb3-annealed).",
-    "bcgail": "Defaults: the paper's Table I and the authors' alpha.",
+    "bcgail": "Defaults: the authors' alpha; with the cameras Table I's PPO with an annealed learned std and lr, "
+              "measured here (--recipe paper-annealed); with --preset state Table I's (--recipe paper).",
 }
 HELP = {
     "ppo": "PPO on the task's dense reward (points crossed): a baseline and a check of PPO",

@@ -246,11 +246,35 @@ def test_state_preset_gail_takes_the_measured_recipe_and_the_cameras_table_one()
     assert (mixed.lr, mixed.learn_log_std, mixed.epochs, mixed.log_std_anneal) == (1e-4, False, 10, 100_000)
     paper = GAILConfig(dataset="x", preset="state", recipe="paper").resolved()
     assert (paper.lr, paper.value_head, paper.log_std_max) == (1e-4, "shared", LOG_STD_UNBOUNDED)
-    assert BCGAILConfig(dataset="x", preset="state").resolved().recipe == "paper"  # not measured with BC
+    assert BCGAILConfig(dataset="x", preset="state").resolved().recipe == "paper"  # measured with BC there
     first = GAILConfig(dataset="x", preset="state", **FIRST_VERSION).resolved()  # the first version stays itself
     assert (first.recipe, first.log_std_max, first.log_std_anneal, first.lr_anneal) == ("paper", LOG_STD_UNBOUNDED, 0, 0)
-    with pytest.raises(UsageError, match="recipe must be one of paper, sb3-annealed, got 'sb3'"):
+    with pytest.raises(UsageError, match="recipe must be one of paper, sb3-annealed, paper-annealed, got 'sb3'"):
         GAILConfig(dataset="x", recipe="sb3").resolved()
+
+
+def test_bcgail_with_the_cameras_takes_the_recipe_measured_at_the_fast_preset_stretched_on_long_routes():
+    """The session-21 flags (docs/reproduction/ablation.md: 3 of 3 seeds 80 / 80.0 stochastic) are BC-GAIL's
+    camera default; its schedules follow the route's budget; GAIL's camera default stays Table I's."""
+    from mjdrive.agents.ppo import log_std_bound, lr_at
+
+    measured = dict(lr=1e-4, epochs=4, minibatch_size=300, clip=0.1, log_std=(-2.0, -2.0), learn_log_std=True,
+                    log_std_max=-2.0, log_std_anneal=50_000, log_std_max_final=-3.0, lr_anneal=74_400,
+                    value_head="shared")
+    for preset in ("fast", "paper"):
+        short = BCGAILConfig(dataset="x", preset=preset).resolved()
+        assert short.recipe == "paper-annealed" and {k: getattr(short, k) for k in measured} == measured
+    assert log_std_bound(short, 25_000) == pytest.approx(-2.5) and log_std_bound(short, 60_000) == -3.0
+    assert lr_at(short, 37_200) == pytest.approx(5e-5) and lr_at(short, 74_400) == 0.0
+    long = BCGAILConfig(dataset="x", task="long_route").resolved()
+    assert (long.log_std_anneal, long.lr_anneal, long.minibatch_size, long.log_std) == (500_000, 750_000, 900, (-2.0, -2.0))
+    assert lr_at(long, 74_400) > 0.9e-4  # not spent on the short route's budget
+    assert GAILConfig(dataset="x", preset="fast").resolved().recipe == "paper"
+    table_one = BCGAILConfig(dataset="x", recipe="paper", preset="fast").resolved()  # the previous default, by flag
+    assert (table_one.log_std, table_one.learn_log_std, table_one.lr_anneal) == ((-2.0, -3.2), False, 0)
+    given = BCGAILConfig(dataset="x", lr_anneal=100_000, log_std=(-1.0, -2.0)).resolved()  # flags win
+    assert (given.recipe, given.lr_anneal, given.log_std, given.log_std_anneal) == ("paper-annealed", 100_000,
+                                                                                   (-1.0, -2.0), 50_000)
 
 
 def test_a_state_run_from_before_the_recipe_resumes_under_table_one_only():
@@ -291,7 +315,8 @@ def test_train_help_lists_the_recipe_options(algorithm):
                        text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "--restart-back-off" in r.stdout and "{log,linear}" in r.stdout
-    assert ("--critic-epochs" in r.stdout) == ("--recipe {paper,sb3-annealed}" in r.stdout) == (algorithm != "ppo")
+    assert ("--critic-epochs" in r.stdout) == ("--recipe {paper,sb3-annealed,paper-annealed}" in r.stdout) == (
+        algorithm != "ppo")
     bad = subprocess.run([sys.executable, "-m", "mjdrive.cli", "train", algorithm, "--out", "/tmp/x",
                           "--value-head", "both"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "invalid choice: 'both'" in bad.stderr

@@ -246,6 +246,25 @@ def test_the_critic_input_is_a_plan_setting_that_reaches_the_learners_and_the_re
     assert _critic_input({"critic_input": "state"}) == "privileged state (beyond the paper)"
 
 
+def test_the_recipe_is_a_plan_setting_and_experiments_from_before_it_resume_on_table_one(tmp_path):
+    from mjdrive.bench.reproduce_plan import PLAN_KEYS, ReproduceConfig, check_plan
+    from mjdrive.utils.errors import UsageError
+
+    out = tmp_path / "exp"
+    out.mkdir()
+    config = ReproduceConfig(out=str(out)).resolved()
+    assert [config.learner_config(m, 0).recipe for m in ("gail", "bcgail")] == ["paper", "paper-annealed"]
+    pinned = ReproduceConfig(out=str(out), recipe="paper").resolved()
+    assert {pinned.learner_config(m, 2).recipe for m in ("gail", "bcgail")} == {"paper"}
+    older = {k: getattr(config, k) for k in PLAN_KEYS if k != "recipe"}  # a plan.json from before the setting
+    (out / "plan.json").write_text(json.dumps(older))
+    with pytest.raises(UsageError, match="recipe: 'paper' there, '' now"):
+        check_plan(config)
+    assert check_plan(pinned)["recipe"] == "paper"
+    with pytest.raises(UsageError, match="recipe must be one of paper, sb3-annealed, paper-annealed"):
+        ReproduceConfig(out=str(out), recipe="sb3").resolved()
+
+
 def test_a_reused_dataset_without_the_privileged_state_is_refused_for_the_state_critic(tmp_path):
     import h5py
 
