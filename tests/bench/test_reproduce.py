@@ -64,6 +64,8 @@ def test_reproduce_resumes_after_a_kill_and_its_report_matches_its_results(tmp_p
     results = json.loads((out / "results.json").read_text())  # strict JSON
     assert results["complete"]
     assert results["schema"] == "mjdrive-reproduction/2" and results["methods"] == ["bc", "bcgail"]
+    assert results["recipes"] == {"bcgail": "paper-annealed"}
+    assert "BC-GAIL recipe `paper-annealed`" in (out / "report.md").read_text()
     runs = {r["method"]: r for r in results["runs"]}
     assert runs["bcgail"]["interactions"] == 800 and runs["bcgail"]["trained"] == {"count": 800, "unit": "interactions"}
     for method in ("bc", "bcgail"):
