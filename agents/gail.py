@@ -73,6 +73,10 @@ class GAILConfig(PPOConfig):
     sb3-annealed or paper-annealed (both measured here, docs/reproduction/ablation.md); empty: GAIL takes
     sb3-annealed with --preset state, where it drove the short route 80 / 80 on 3 of 3 seeds and Table I's on
     none, and paper with the cameras (not yet measured there); BC-GAIL takes paper-annealed with the cameras."""
+    interactions: int | None = None
+    """Environment steps to train; none: the budget the recipe was measured with where it anneals the lr to 0
+    over one (its --lr-anneal: paper-annealed 74,400 on the short route, 750,000 on the long ones; sb3-annealed
+    151,200), else PPO's 500,000. Past --lr-anneal the policy no longer changes: a longer run only costs time."""
     lr: float | None = None
     """Adam learning rate of the policy; none: the recipe's (paper, paper-annealed: Table I's 1e-4;
     sb3-annealed: 3e-4)."""
@@ -191,7 +195,10 @@ class GAILConfig(PPOConfig):
         if name not in RECIPES:
             raise UsageError(f"recipe must be one of {', '.join(RECIPES)}, got {name!r}")
         values = RECIPES[name] if self.task == "short_route" else {**RECIPES[name], **RECIPE_LONG.get(name, {})}
-        return dataclasses.replace(self, recipe=name, **{k: v for k, v in values.items() if getattr(self, k) is None})
+        out = dataclasses.replace(self, recipe=name, **{k: v for k, v in values.items() if getattr(self, k) is None})
+        if out.interactions is None:  # the recipe's budget: a run past its lr anneal learns nothing more
+            out.interactions = out.lr_anneal or PPOConfig.interactions
+        return out
 
     def resolved(self):
         out = super(GAILConfig, self.with_recipe()).resolved()

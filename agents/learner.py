@@ -66,7 +66,8 @@ from mjdrive.agents.device import resolve_device
 from mjdrive.agents.critic import Critic
 from mjdrive.agents.gail import GAILConfig, critic_epochs_at
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
-from mjdrive.agents.ppo import LOG_STD_UNBOUNDED, PPOConfig, log_std_bound, lr_at, normalise_advantages, ppo_loss
+from mjdrive.agents.ppo import (LOG_STD_UNBOUNDED, PPOConfig, frozen_tail_note, log_std_bound, lr_at,
+                                normalise_advantages, ppo_loss)
 from mjdrive.agents.rollout import ReturnNormaliser, collect, collect_batched, gae, stack_obs
 from mjdrive.agents.threads import inference_threads, torch_threads, update_threads
 from mjdrive.utils.errors import MjdriveError, UsageError
@@ -398,6 +399,8 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                         need_privileged=privileged_critic(config)) if gail else None
     out = held.enter_context(atomic.exclusive(atomic.check_output_dir(config.out), "training run"))
     print(f"{config.algorithm} config: {json.dumps(_config_dict(config))}", flush=True)
+    if note := frozen_tail_note(config):
+        print(note, flush=True)
 
     # networks, optimisers, normaliser, randomness
     torch.manual_seed(config.seed)

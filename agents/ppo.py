@@ -266,6 +266,15 @@ def lr_at(config: PPOConfig, interactions: int) -> float:
     return config.lr * max(0.0, 1.0 - interactions / config.lr_anneal)
 
 
+def frozen_tail_note(config: PPOConfig) -> str | None:
+    """A note for a run that goes on past the end of its lr anneal, where the policy no longer changes."""
+    if not config.lr_anneal or config.interactions <= config.lr_anneal:
+        return None
+    return (f"note: the policy's lr reaches 0 at {config.lr_anneal:,} of this run's {config.interactions:,} interactions "
+            f"(--lr-anneal): the last {config.interactions - config.lr_anneal:,} change nothing; --interactions "
+            f"{config.lr_anneal} stops there, --lr-anneal {config.interactions} anneals over the whole run")
+
+
 def normalise_advantages(advantages):
     """(A - mean) / std over the given advantages (numpy or torch)."""
     return (advantages - advantages.mean()) / (advantages.std() + 1e-8) if len(advantages) > 1 else advantages

@@ -109,7 +109,7 @@ def run_finished(config: ReproduceConfig, method: str, seed: int) -> bool:
     run = run_dir(config, method, seed)
     if method == "bc":
         return (run / "best.pt").exists() and len(atomic.read_jsonl(run / "log.jsonl")) >= config.bc_epochs
-    return finished_interactions(run) >= config.interactions
+    return finished_interactions(run) >= config.budget(method)
 
 
 def agent_checkpoint(config: ReproduceConfig, method: str, seed: int) -> tuple[Path, dict]:
@@ -203,7 +203,7 @@ def _reproduce(config: ReproduceConfig, out: Path) -> dict:
         for seed in range(config.seeds):
             train_bc_seed(config, seed, timings)
     for method in learners:
-        print(f"[{next(step)}/{stages}] {method} from scratch, {config.seeds} seed(s), {config.interactions} "
+        print(f"[{next(step)}/{stages}] {method} from scratch, {config.seeds} seed(s), {config.budget(method)} "
               f"interactions each, {config.actors} actors", flush=True)
         for seed in range(config.seeds):
             train_learner(config, method, seed, timings)

@@ -15,7 +15,8 @@ import math
 from pathlib import Path
 
 from mjdrive.bench.reproduce_plan import METHODS, SCHEMA
-from mjdrive.bench.reproduce_report import NAMES, _paper, critic_input_of, demo_protocol_of, first_full_route_cell, ms
+from mjdrive.bench.reproduce_report import (NAMES, _paper, budgets, critic_input_of, demo_protocol_of,
+                                            first_full_route_cell, ms)
 from mjdrive.utils import atomic
 from mjdrive.utils.errors import MissingFileError, UsageError
 
@@ -62,6 +63,8 @@ class _Checker:
         for key in ("task", "preset"):
             self.of(results.get(key), str, key, "a string")
         self.of(results.get("interactions"), int, "interactions", "an integer")
+        for m, n in self.of(results.get("budgets", {}), dict, "budgets", "an object").items():
+            self.of(n, int, f"budgets.{m}", "an integer")
         self.of(results.get("demo_protocol", "dart"), str, "demo_protocol", "a string")
         self.of(critic_input_of(results), str, "critic_input", "a string")
         self.number(results.get("demo_noise", 0.2), "demo_noise")
@@ -206,8 +209,9 @@ def experiment_lines(experiments, names: list[str]) -> list[str]:
         done = sum(bool(run.get("finished")) for run in r["runs"])
         state = "complete" if r.get("complete") is True else f"interim: {done} of {len(r['runs'])} runs finished"
         seeds = r.get("seeds") if isinstance(r.get("seeds"), int) else "?"
-        lines.append(f"- **{n}**: `{folder}` ({r['preset']} preset, {seeds} seed(s), GAIL / BC-GAIL budget "
-                     f"{r['interactions']:,} interactions, commit `{r.get('git_commit') or 'unknown'}`, "
+        budget = "".join(f"{NAMES.get(m, m)} budget {b:,} interactions, " for m, b in budgets(r).items())
+        lines.append(f"- **{n}**: `{folder}` ({r['preset']} preset, {seeds} seed(s), {budget}"
+                     f"commit `{r.get('git_commit') or 'unknown'}`, "
                      f"schema `{r['schema']}`; {state})")
     return lines
 

@@ -37,7 +37,9 @@ class ReproduceConfig:
     preset: str = "fast"
     """Camera input: fast (96x54, a CPU) or paper (256x144, a GPU learner)."""
     interactions: int = 0
-    """Environment steps per GAIL / BC-GAIL run; 0: 200,000 short, 1,500,000 long (the paper's long curves)."""
+    """Environment steps per GAIL / BC-GAIL run; 0: each learner's recipe budget where its recipe anneals the lr
+    to 0 over one (`mjdrive train --interactions`; BC-GAIL's paper-annealed: 74,400 short, 750,000 long), else
+    200,000 short, 1,500,000 long (the paper's long curves)."""
     actors: int = 10
     """Parallel actor processes per run (the paper: 10)."""
     device: str = "cpu"
@@ -78,8 +80,7 @@ class ReproduceConfig:
     """Ray cluster to join with --backend ray; empty: RAY_ADDRESS if set, else a local Ray."""
 
     def resolved(self) -> "ReproduceConfig":
-        out = dataclasses.replace(self, methods=tuple(self.methods),
-                                  interactions=self.interactions or DEFAULT_INTERACTIONS.get(self.task, 0))
+        out = dataclasses.replace(self, methods=tuple(self.methods))
         out.validate()
         return out
 
@@ -104,13 +105,14 @@ class ReproduceConfig:
             raise UsageError(f"demo_protocol must be one of {', '.join(DEMO_PROTOCOLS)}, got {self.demo_protocol!r}")
         if self.preset not in PRESETS or self.preset == "state":
             raise UsageError(f"preset must be fast or paper, got {self.preset!r}")
-        for name in ("seeds", "interactions", "actors", "demonstrations", "bc_epochs", "eval_episodes"):
+        for name in ("seeds", "actors", "demonstrations", "bc_epochs", "eval_episodes"):
             if getattr(self, name) < 1:
                 raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
         if not self.evaluate and self.train:
             raise UsageError("--no-evaluate goes with --no-train (a training sitting evaluates what it trained)")
-        if self.generalisation_routes < 0 or self.bc_samples_per_epoch < 0 or self.timesteps_per_update < 0:
-            raise UsageError("generalisation_routes, bc_samples_per_epoch and timesteps_per_update must be >= 0")
+        if min(self.interactions, self.generalisation_routes, self.bc_samples_per_epoch, self.timesteps_per_update) < 0:
+            raise UsageError("interactions, generalisation_routes, bc_samples_per_epoch and timesteps_per_update "
+                             "must be >= 0")
 
     @property
     def learners(self) -> list[str]:
@@ -135,10 +137,17 @@ class ReproduceConfig:
         from mjdrive.agents.gail import GAILConfig
 
         cls = {"gail": GAILConfig, "bcgail": BCGAILConfig}[method]
-        return cls(task=self.task, out=str(run_dir(self, method, seed)), dataset=str(dataset_path(self)),
-                   preset=self.preset, actors=self.actors, interactions=self.interactions, seed=seed,
-                   device=self.device, timesteps_per_update=self.timesteps_per_update, backend=self.backend,
-                   ray_address=self.ray_address, critic_input=self.critic_input, recipe=self.recipe).resolved()
+        config = cls(task=self.task, out=str(run_dir(self, method, seed)), dataset=str(dataset_path(self)),
+                     preset=self.preset, actors=self.actors, interactions=self.interactions or None, seed=seed,
+                     device=self.device, timesteps_per_update=self.timesteps_per_update, backend=self.backend,
+                     ray_address=self.ray_address, critic_input=self.critic_input, recipe=self.recipe)
+        if not self.interactions:  # the recipe's budget where it anneals the lr over one, else the paper's curves'
+            config.interactions = config.with_recipe().lr_anneal or DEFAULT_INTERACTIONS[self.task]
+        return config.resolved()
+
+    def budget(self, method: str) -> int:
+        """Interactions per run of a learner (--interactions, or its recipe's budget)."""
+        return self.learner_config(method, 0).interactions
 
     def bc_config(self, seed: int):
         from mjdrive.agents.bc import BCConfig

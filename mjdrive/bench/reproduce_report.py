@@ -134,7 +134,8 @@ def collect_results(config, evaluations: dict, timings: dict, machine: dict) -> 
             "wall_time_s": _stat(r["wall_time_s"] for r in reached)}
     return {"schema": SCHEMA, "task": config.task, "preset": config.preset,
             "camera_size": list(config.camera_size), "methods": list(config.methods), "seeds": config.seeds,
-            "interactions": config.interactions, "actors": config.actors, "device": config.device,
+            "interactions": config.interactions, "budgets": {m: config.budget(m) for m in config.learners},
+            "actors": config.actors, "device": config.device,
             "demonstrations": config.demonstrations, "demo_protocol": config.demo_protocol,
             "demo_noise": config.demo_noise, "critic_input": config.critic_input,
             "recipes": {m: config.learner_config(m, 0).recipe for m in config.learners},
@@ -166,6 +167,16 @@ def _minutes(seconds) -> str:
     return "–" if seconds is None else f"{seconds / 60:.1f} min"
 
 
+def budgets(results: dict) -> dict:
+    """Interactions per run of each learner (results before per-learner budgets: one for all)."""
+    learners = [m for m in results.get("methods") or results.get("summary", {}) if m != "bc"]
+    return results.get("budgets") or {m: results["interactions"] for m in learners}
+
+
+def budget(results: dict, method: str) -> int:
+    return budgets(results).get(method, results["interactions"])
+
+
 def first_full_route_cell(results: dict, method: str) -> str:
     """How many of a method's runs drove the whole route in training, and after how much."""
     f = results["summary"][method]["first_full_route"]
@@ -173,7 +184,7 @@ def first_full_route_cell(results: dict, method: str) -> str:
         return "– (no interactions)"
     if f["reached"]:
         return f"{f['reached']}/{f['of']}: {ms(f['interactions'], 0)} interactions, {_minutes(f['wall_time_s']['mean'])}"
-    return f"0/{f['of']} within {results['interactions']:,}"
+    return f"0/{f['of']} within {budget(results, method):,}"
 
 
 def main_table(results: dict) -> list[str]:
@@ -250,8 +261,8 @@ def write_report(config, results: dict) -> list[Path]:
              f"{results['demonstrations']} expert demonstrations ({_demo_protocol(results)}); "
              + (f"GAIL / BC-GAIL critic on {_critic_input(results)}; " if config.learners else "")
              + "".join(f"{NAMES[m]} recipe `{r}`; " for m, r in results.get("recipes", {}).items())
-             + "GAIL / BC-GAIL budget "
-             f"{results['interactions']:,} interactions per run; time spent over all sittings "
+             + "".join(f"{NAMES[m]} budget {n:,} interactions per run; " for m, n in budgets(results).items())
+             + "time spent over all sittings "
              f"{results['total_time_s'] / 60:.1f} min; results.json schema `{results['schema']}`.", "",
              *([f"**Interim report**: {sum(r['finished'] for r in results['runs'])} of {len(results['runs'])} runs have "
                 f"finished their budget and {sum(r['deterministic'] is not None for r in results['runs'])} have been "

@@ -277,6 +277,25 @@ def test_bcgail_with_the_cameras_takes_the_recipe_measured_at_the_fast_preset_st
                                                                                    (-1.0, -2.0), 50_000)
 
 
+def test_a_run_left_at_its_default_budget_ends_where_its_recipe_stops_learning():
+    """An annealed recipe's run lasts its lr anneal (the budget it was measured with), not PPO's 500,000 of which
+    all past the anneal train nothing; a longer run is named on its first line."""
+    from mjdrive.agents.ppo import frozen_tail_note
+
+    assert BCGAILConfig(dataset="x", preset="fast").resolved().interactions == 74_400
+    assert BCGAILConfig(dataset="x", task="long_route").resolved().interactions == 750_000
+    assert GAILConfig(dataset="x", preset="state").resolved().interactions == 151_200
+    assert GAILConfig(dataset="x", preset="fast").resolved().interactions == 500_000  # Table I: no anneal
+    assert BCGAILConfig(dataset="x", lr_anneal=100_000).resolved().interactions == 100_000
+    given = BCGAILConfig(dataset="x", interactions=200_000).resolved()
+    assert given.interactions == 200_000 and given.lr_anneal == 74_400
+    note = frozen_tail_note(given)
+    assert "reaches 0 at 74,400 of this run's 200,000" in note and "the last 125,600 change nothing" in note
+    assert "--interactions 74400" in note and "--lr-anneal 200000" in note
+    assert frozen_tail_note(BCGAILConfig(dataset="x").resolved()) is None
+    assert frozen_tail_note(GAILConfig(dataset="x", preset="fast", interactions=900_000).resolved()) is None
+
+
 def test_a_state_run_from_before_the_recipe_resumes_under_table_one_only():
     from mjdrive.agents.learner import _check_resume, _config_dict
 

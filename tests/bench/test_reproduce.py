@@ -267,6 +267,30 @@ def test_the_recipe_is_a_plan_setting_and_experiments_from_before_it_resume_on_t
         ReproduceConfig(out=str(out), recipe="sb3").resolved()
 
 
+def test_each_learner_trains_its_recipes_budget_unless_the_plan_names_one(tmp_path):
+    """BC-GAIL's annealed recipe stops learning at its lr anneal: its runs end there, where Table I's GAIL,
+    which has none, keeps the paper's curves' length; --interactions sets every learner's."""
+    from mjdrive.bench.reproduce_plan import ReproduceConfig
+    from mjdrive.bench.reproduce_report import budget, budgets
+    from mjdrive.utils.errors import UsageError
+
+    short = ReproduceConfig(out=str(tmp_path)).resolved()
+    assert (short.budget("gail"), short.budget("bcgail")) == (200_000, 74_400)
+    assert short.learner_config("bcgail", 1).interactions == 74_400
+    long = ReproduceConfig(task="long_route", out=str(tmp_path)).resolved()
+    assert (long.budget("gail"), long.budget("bcgail")) == (1_500_000, 750_000)
+    pinned = ReproduceConfig(out=str(tmp_path), recipe="paper").resolved()  # experiments from before the recipe
+    assert (pinned.budget("gail"), pinned.budget("bcgail")) == (200_000, 200_000)
+    named = ReproduceConfig(out=str(tmp_path), interactions=9600).resolved()
+    assert (named.budget("gail"), named.budget("bcgail")) == (9600, 9600)
+    results = {"methods": ["bc", "gail", "bcgail"], "interactions": 0, "budgets": {"gail": 200_000, "bcgail": 74_400}}
+    assert budget(results, "bcgail") == 74_400
+    older = {"methods": ["bc", "gail"], "interactions": 200_000}  # results.json from before per-learner budgets
+    assert budgets(older) == {"gail": 200_000}
+    with pytest.raises(UsageError, match="interactions.*must be >= 0"):
+        ReproduceConfig(out=str(tmp_path), interactions=-1).resolved()
+
+
 def test_a_reused_dataset_without_the_privileged_state_is_refused_for_the_state_critic(tmp_path):
     import h5py
 
