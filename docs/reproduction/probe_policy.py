@@ -1,14 +1,16 @@
 """Why a policy fails the short route's turn: its speed and controls on the way in, the expert's
 beside it, and what its critic says about speed and throttle on expert states.
 
-    python docs/reproduction/probe_policy.py RUN/last.pt [RUN2/last.pt ...] [--dataset data/short_state.h5]
+    python docs/reproduction/probe_policy.py RUN/last.pt [RUN2/last.pt ...] [--dataset data/short_state.h5 or the run's data]
 
 Prints, for the clean expert and each checkpoint's deterministic policy (state or cameras, at the
 camera size it was trained with), the speed and throttle at every third dense point of the approach
 (0-42: the expert cruises at ~5.1 m/s), then the speed, steer, throttle and target at every third
 dense point from 38 to 56 (the left turn is at ~41-55); then, for a GAIL / BC-GAIL checkpoint of the
-state rung with --dataset, the critic's mean D and reward on expert states with the speed set to
-0..12 m/s and with the throttle set to 0..0.8.
+state rung or with the privileged state critic (--critic-input state), with --dataset, the critic's
+mean D and reward on expert states with the speed set to
+0..12 m/s and with the throttle set to 0..0.8, and its reward near the expert's states with one input
+changed (action noise, the clean label, the lateral offset or heading error shifted).
 """
 
 from __future__ import annotations
@@ -63,12 +65,41 @@ def probe_critic(checkpoint: dict, dataset: str):
         a = act[cruising].copy()
         a[:, 1] = throttle
         print(f"  throttle {throttle}: D {critic.scores(base, a).mean():.3f}")
+    probe_neighbourhood(critic, ds, obs, act)
+
+
+def probe_neighbourhood(critic, ds, obs: dict, act: np.ndarray):
+    """The reward near the expert's states: 1,000 samples as recorded, then with one input changed (noise on
+    an executed action, the clean steering label, a privileged state's lateral offset or heading error
+    shifted). A flat answer means the critic rewards where a state is, not how it differs nearby."""
+    rng = np.random.default_rng(0)
+    idx = np.sort(rng.choice(ds.n_samples, min(1000, ds.n_samples), replace=False))
+    base, a = {k: v[idx] for k, v in obs.items() if k != "cameras"}, act[idx]
+    _, labels = ds.get(idx, "actions")
+    print(f"critic's reward near {len(idx)} expert samples: as recorded {critic.rewards(base, a).mean():.3f}")
+    for name, j, std in (("throttle", 1, 0.05), ("throttle", 1, 0.12), ("steer", 0, 0.12)):
+        noisy = a.copy()
+        noisy[:, j] += rng.normal(0, std, len(noisy))
+        noisy = np.clip(noisy, [-1, 0], [1, 1])
+        print(f"  executed {name} + N(0, {std}): {critic.rewards(base, noisy).mean():.3f}")
+    clean = a.copy()
+    clean[:, 0] = labels[:, 0]
+    print(f"  the clean steering label: {critic.rewards(base, clean).mean():.3f}")
+    if "privileged" not in base:
+        return
+    for name, j, shifts in (("lateral offset (m)", 0, (-0.3, 0.3, 0.8)), ("heading error (rad)", 1, (-0.05, 0.05, 0.15))):
+        cells = []
+        for d in shifts:
+            o = {k: v.copy() for k, v in base.items()}
+            o["privileged"][:, j] += d
+            cells.append(f"{d:+g}: {critic.rewards(o, a).mean():.3f}")
+        print(f"  {name} (spread {base['privileged'][:, j].std():.3f}) " + ", ".join(cells))
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoints", nargs="+")
-    ap.add_argument("--dataset", default="", help="a state dataset, for the critic probe of state-rung runs")
+    ap.add_argument("--dataset", default="", help="the run's dataset, for the probe of a state critic")
     args = ap.parse_args()
     agents = [CheckpointAgent(path) for path in args.checkpoints]  # refuses a bad file before any drive
     envs = {}
@@ -85,7 +116,8 @@ def main():
     for path, agent in zip(args.checkpoints, agents):
         agent.reset()
         drive(env_for(agent.camera_size), agent.act, f"policy {path}")
-        if agent.data.get("critic") and args.dataset and agent.camera_size is None:
+        state_critic = agent.camera_size is None or agent.data["config"].get("critic_input") == "state"
+        if agent.data.get("critic") and args.dataset and state_critic:
             print("critic on expert states (speed > 4 m/s):")
             probe_critic(agent.data, args.dataset)
 
