@@ -10,7 +10,8 @@ dense point from 38 to 56 (the left turn is at ~41-55); then, for a GAIL / BC-GA
 state rung or with the privileged state critic (--critic-input state), with --dataset, the critic's
 mean D and reward on expert states with the speed set to
 0..12 m/s and with the throttle set to 0..0.8, and its reward near the expert's states with one input
-changed (action noise, the clean label, the lateral offset or heading error shifted).
+changed (action noise, the clean label, the lateral offset or heading error shifted), and its reward
+along the expert's drive and the policy's own.
 """
 
 from __future__ import annotations
@@ -26,11 +27,14 @@ from mjdrive.sim.sensors import CameraConfig
 
 
 def drive(env, act, label):
-    ts, rows = env.reset(), []
+    """One drive from the route start; prints it and returns each step's (point, observation, action)."""
+    ts, rows, steps = env.reset(), [], []
     while not ts.last():
         o = ts.observation
         a = act(o)
         rows.append((env.task.tracker.crossed, float(o["speed"][0]), float(a[0]), float(a[1]), *o["target"]))
+        steps.append((env.task.tracker.crossed, {k: np.array(v) for k, v in o.items() if k != "cameras"},
+                      np.asarray(a, dtype=np.float32)))
         ts = env.step(a)
     print(f"{label}: {env.task.status}, {env.task.tracker.crossed} points")
     first = {}
@@ -41,17 +45,40 @@ def drive(env, act, label):
     for k, r in enumerate(rows):
         if 38 <= r[0] <= 56 and k % 3 == 0:
             print("  point %d  speed %.2f m/s  steer %.2f  throttle %.2f  target (%.1f, %.1f)" % r)
+    return steps
 
 
-def probe_critic(checkpoint: dict, dataset: str):
+def load_critic(checkpoint: dict):
     from mjdrive.agents.gail import GAILConfig
     from mjdrive.agents.learner import make_critic
-    from mjdrive.data.dataset import DemoDataset
 
     cfg = GAILConfig(**{k: v for k, v in checkpoint["config"].items() if k != "algorithm"
                         and k in GAILConfig.__dataclass_fields__})
     critic = make_critic(cfg, None, None)
     critic.load_state_dict(checkpoint["critic"])
+    return critic
+
+
+def reward_along(critic, drives: dict):
+    """The critic's reward along each drive, by stretches of 6 dense points, with the speed and the
+    privileged lateral offset and heading error there: where the reward falls off the expert's."""
+    print("critic's reward along the drives (points: mean reward, speed m/s, lateral m, heading rad):")
+    for label, steps in drives.items():
+        obs = {k: np.stack([o[k] for _, o, _ in steps]) for k in steps[0][1]}
+        r = critic.rewards(obs, np.stack([a for _, _, a in steps]))
+        points = np.array([p for p, _, _ in steps])
+        cells = []
+        for lo in range(0, points.max() + 1, 6):
+            m = (points >= lo) & (points < lo + 6)
+            if m.any():
+                cells.append(f"{lo}-{lo + 5}: {r[m].mean():.2f} {obs['speed'][m, 0].mean():.1f} "
+                             f"{obs['privileged'][m, 0].mean():+.2f} {obs['privileged'][m, 1].mean():+.3f}")
+        print(f"  {label}: " + " | ".join(cells))
+
+
+def probe_critic(critic, dataset: str):
+    from mjdrive.data.dataset import DemoDataset
+
     ds = DemoDataset(dataset)
     obs, act = ds.get(np.arange(ds.n_samples), "executed_actions")
     cruising = np.flatnonzero(obs["speed"][:, 0] > 4.0)[:200]
@@ -106,20 +133,23 @@ def main():
 
     def env_for(size):
         if size not in envs:
-            envs[size] = mjdrive.tasks.load("short_route", cameras=CameraConfig(*size) if size else False)
+            envs[size] = mjdrive.tasks.load("short_route", cameras=CameraConfig(*size) if size else False,
+                                            privileged=True)
         return envs[size]
 
     env = env_for(None)
     expert = Expert(env, ExpertConfig(steer_noise=0.0), seed=0)
     expert.reset()
-    drive(env, expert.act, "expert")
+    expert_drive = drive(env, expert.act, "expert")
     for path, agent in zip(args.checkpoints, agents):
         agent.reset()
-        drive(env_for(agent.camera_size), agent.act, f"policy {path}")
+        policy_drive = drive(env_for(agent.camera_size), agent.act, f"policy {path}")
         state_critic = agent.camera_size is None or agent.data["config"].get("critic_input") == "state"
         if agent.data.get("critic") and args.dataset and state_critic:
+            critic = load_critic(agent.data)
             print("critic on expert states (speed > 4 m/s):")
-            probe_critic(agent.data, args.dataset)
+            probe_critic(critic, args.dataset)
+            reward_along(critic, {"expert": expert_drive, "policy": policy_drive})
 
 
 if __name__ == "__main__":
