@@ -76,7 +76,7 @@ class GAILConfig(PPOConfig):
     interactions: int | None = None
     """Environment steps to train; none: the budget the recipe was measured with where it anneals the lr to 0
     over one (its --lr-anneal: paper-annealed 74,400 on the short route, 750,000 on the long ones; sb3-annealed
-    151,200), else PPO's 500,000. Past --lr-anneal the policy no longer changes: a longer run only costs time."""
+    151,200 on every route), else PPO's 500,000. Past --lr-anneal the policy no longer changes: a longer run only costs time."""
     lr: float | None = None
     """Adam learning rate of the policy; none: the recipe's (paper, paper-annealed: Table I's 1e-4;
     sb3-annealed: 3e-4)."""

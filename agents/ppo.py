@@ -272,7 +272,8 @@ def frozen_tail_note(config: PPOConfig) -> str | None:
         return None
     return (f"note: the policy's lr reaches 0 at {config.lr_anneal:,} of this run's {config.interactions:,} interactions "
             f"(--lr-anneal): the last {config.interactions - config.lr_anneal:,} change nothing; --interactions "
-            f"{config.lr_anneal} stops there, --lr-anneal {config.interactions} anneals over the whole run")
+            f"{config.lr_anneal} stops there, and a new run with --lr-anneal {config.interactions} anneals over the "
+            "whole of it (a resumed run keeps its schedule)")
 
 
 def normalise_advantages(advantages):

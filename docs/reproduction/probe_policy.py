@@ -112,7 +112,7 @@ def probe_neighbourhood(critic, ds, obs: dict, act: np.ndarray):
     clean = a.copy()
     clean[:, 0] = labels[:, 0]
     print(f"  the clean steering label: {critic.rewards(base, clean).mean():.3f}")
-    if "privileged" not in base:
+    if "privileged" not in critic.keys:  # a critic of the measurements alone: nothing to shift
         return
     for name, j, shifts in (("lateral offset (m)", 0, (-0.3, 0.3, 0.8)), ("heading error (rad)", 1, (-0.05, 0.05, 0.15))):
         cells = []

@@ -38,8 +38,9 @@ class ReproduceConfig:
     """Camera input: fast (96x54, a CPU) or paper (256x144, a GPU learner)."""
     interactions: int = 0
     """Environment steps per GAIL / BC-GAIL run; 0: each learner's recipe budget where its recipe anneals the lr
-    to 0 over one (`mjdrive train --interactions`; BC-GAIL's paper-annealed: 74,400 short, 750,000 long), else
-    200,000 short, 1,500,000 long (the paper's long curves)."""
+    to 0 over one (`mjdrive train --interactions`: paper-annealed, BC-GAIL's default, 74,400 short, 750,000 long;
+    sb3-annealed 151,200 on every route), else 200,000 short, 1,500,000 long (Table I; the paper's long curves).
+    An experiment begun with 0 before these budgets trained every learner to the latter."""
     actors: int = 10
     """Parallel actor processes per run (the paper: 10)."""
     device: str = "cpu"
