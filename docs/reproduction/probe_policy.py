@@ -76,11 +76,18 @@ def reward_along(critic, drives: dict):
         print(f"  {label}: " + " | ".join(cells))
 
 
-def probe_critic(critic, dataset: str):
+def expert_samples(dataset: str):
+    """The dataset, and every sample's observation (no cameras: the probed critics read state) and
+    executed action, read once for all the checkpoints probed."""
     from mjdrive.data.dataset import DemoDataset
 
     ds = DemoDataset(dataset)
     obs, act = ds.get(np.arange(ds.n_samples), "executed_actions")
+    return ds, {k: v for k, v in obs.items() if k != "cameras"}, act
+
+
+def probe_critic(critic, samples):
+    ds, obs, act = samples
     cruising = np.flatnonzero(obs["speed"][:, 0] > 4.0)[:200]
     base = {k: v[cruising] for k, v in obs.items()}
     for v in (0, 2, 4, 5, 6, 8, 10, 12):
@@ -101,7 +108,7 @@ def probe_neighbourhood(critic, ds, obs: dict, act: np.ndarray):
     shifted). A flat answer means the critic rewards where a state is, not how it differs nearby."""
     rng = np.random.default_rng(0)
     idx = np.sort(rng.choice(ds.n_samples, min(1000, ds.n_samples), replace=False))
-    base, a = {k: v[idx] for k, v in obs.items() if k != "cameras"}, act[idx]
+    base, a = {k: v[idx] for k, v in obs.items()}, act[idx]
     _, labels = ds.get(idx, "actions")
     print(f"critic's reward near {len(idx)} expert samples: as recorded {critic.rewards(base, a).mean():.3f}")
     for name, j, std in (("throttle", 1, 0.05), ("throttle", 1, 0.12), ("steer", 0, 0.12)):
@@ -141,6 +148,7 @@ def main():
     expert = Expert(env, ExpertConfig(steer_noise=0.0), seed=0)
     expert.reset()
     expert_drive = drive(env, expert.act, "expert")
+    samples = None  # the dataset's, read at the first critic probed
     for path, agent in zip(args.checkpoints, agents):
         agent.reset()
         policy_drive = drive(env_for(agent.camera_size), agent.act, f"policy {path}")
@@ -148,7 +156,8 @@ def main():
         if agent.data.get("critic") and args.dataset and state_critic:
             critic = load_critic(agent.data)
             print("critic on expert states (speed > 4 m/s):")
-            probe_critic(critic, args.dataset)
+            samples = samples or expert_samples(args.dataset)
+            probe_critic(critic, samples)
             reward_along(critic, {"expert": expert_drive, "policy": policy_drive})
 
 
