@@ -16,7 +16,7 @@ from mjdrive.utils.errors import UsageError
 REWARD_KINDS = ("softplus", "linear", "sigmoid")
 CRITIC_BOUNDS = ("tanh", "none")
 CRITIC_ACTIONS = ("executed", "labels")
-CRITIC_INPUTS = ("cameras", "state")
+CRITIC_INPUTS = ("cameras", "state", "measurements")
 CRITIC_PRECISIONS = ("float32", "bfloat16")
 # The settings of the first version here, before the authors' recipe: every change of the issue "GAIL
 # that learns" switched off. `GAILConfig(**FIRST_VERSION)` (BCGAILConfig: also FIRST_VERSION_ALPHA)
@@ -154,7 +154,9 @@ class GAILConfig(PPOConfig):
     paper, privileged low-dimensional state instead of images (the 9 measurements, the lateral offset and heading
     error against the route, the distance to the next junction; the action) while the policy still drives from its
     observation, as the privileged teachers of LBC and Roach and hGAIL's bird's-eye critic. It needs a dataset
-    with the privileged state (`mjdrive record` writes it) and makes the critic's steps nearly free."""
+    with the privileged state (`mjdrive record` writes it) and makes the critic's steps nearly free; measurements,
+    beyond the paper, the policy's own 9 measurements and the action, no camera and no privileged state: what the
+    state rung's critic reads, where GAIL from scratch drives the short route (docs/reproduction/ablation.md)."""
     critic_precision: str = "float32"
     """The critic's arithmetic: float32, or bfloat16 (torch's autocast; the parameters and Adam stay float32), beyond
     the paper, for the camera critic's cost on CPUs with AVX512-BF16 and on GPUs (benchmarks/critic_step.py).

@@ -196,9 +196,14 @@ def privileged_critic(config: PPOConfig) -> bool:
     return getattr(config, "critic_input", "cameras") == "state"
 
 
+def camera_free_critic(config: PPOConfig) -> bool:
+    """Whether the run's critic reads no camera (--critic-input state or measurements)."""
+    return getattr(config, "critic_input", "cameras") in ("state", "measurements")
+
+
 def make_critic(config: GAILConfig, height, width, device="cpu") -> Critic:
-    if privileged_critic(config):
-        height = width = None  # no camera: the privileged state and the measurements
+    if camera_free_critic(config):
+        height = width = None  # no camera: the measurements (and for a state critic the privileged state)
     return Critic(height, width, config.critic_hidden, config.critic_lr, config.critic_betas, config.gp_weight,
                   config.reward, device, eps=config.critic_eps, bound=config.critic_bound,
                   dropout=config.critic_dropout, ct_weight=config.critic_ct_weight,

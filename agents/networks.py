@@ -14,7 +14,8 @@ direction and compresses its distance d to log(1 + d / 10 m) (at most 3.7 on the
 0.1 per metre near the car). A checkpoint's config names the encoding it was trained with.
 
 A privileged critic (`--critic-input state`, beyond the paper) reads no camera: the 9 measurements, the
-task's privileged state (lateral offset, heading error, distance to the next junction) and the action.
+task's privileged state (lateral offset, heading error, distance to the next junction) and the action;
+a measurements critic (`--critic-input measurements`) the 9 measurements and the action alone.
 
 Inputs are normalised inside the modules, so callers pass raw observations: cameras uint8
 (B, 3, H, W, 3), speed (B, 1) m/s, target (B, 2) metres, command (B, 6). Networks built with

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from mjdrive.agents.critic import consistency_term, gradient_penalty
-from mjdrive.agents.gail import GAILConfig
+from mjdrive.agents.gail import CRITIC_INPUTS, GAILConfig
 from mjdrive.agents.learner import ExpertData, camera_dict, make_critic
 from mjdrive.agents.networks import Dropout
 
@@ -75,7 +75,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", required=True)
     ap.add_argument("--preset", default="fast", choices=("fast", "paper", "state"))
-    ap.add_argument("--critic-input", default="cameras", choices=("cameras", "state"))
+    ap.add_argument("--critic-input", default="cameras", choices=CRITIC_INPUTS)
     ap.add_argument("--batch", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json")

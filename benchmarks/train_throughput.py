@@ -38,7 +38,7 @@ import torch
 
 from mjdrive.actors.local import Actors
 from mjdrive.agents.bcgail import BCGAILConfig
-from mjdrive.agents.gail import CRITIC_PRECISIONS, GAILConfig
+from mjdrive.agents.gail import CRITIC_INPUTS, CRITIC_PRECISIONS, GAILConfig
 from mjdrive.agents.learner import (ExpertData, actor_specs, camera_dict, critic_rewards, critic_update, make_critic,
                                     make_policy, ppo_update, train)
 from mjdrive.agents.networks import to_tensors
@@ -146,7 +146,7 @@ def main():
     ap.add_argument("--actors", type=int, nargs="+", default=[1, 2, 10])
     ap.add_argument("--timesteps", type=int, default=2400)
     ap.add_argument("--updates", type=int, default=3, help="updates per loop; the first is not averaged")
-    ap.add_argument("--critic-input", nargs="+", default=["cameras"], choices=("cameras", "state"))
+    ap.add_argument("--critic-input", nargs="+", default=["cameras"], choices=CRITIC_INPUTS)
     ap.add_argument("--critic-precision", nargs="+", default=["float32"], choices=CRITIC_PRECISIONS,
                     help="each critic's arithmetic (float32 bfloat16: both, in one run)")
     ap.add_argument("--overlap", action="store_true", help="also time each loop with --overlap")

@@ -152,7 +152,7 @@ def main():
     for path, agent in zip(args.checkpoints, agents):
         agent.reset()
         policy_drive = drive(env_for(agent.camera_size), agent.act, f"policy {path}")
-        state_critic = agent.camera_size is None or agent.data["config"].get("critic_input") == "state"
+        state_critic = agent.camera_size is None or agent.data["config"].get("critic_input") in ("state", "measurements")
         if agent.data.get("critic") and args.dataset and state_critic:
             critic = load_critic(agent.data)
             print("critic on expert states (speed > 4 m/s):")

@@ -45,8 +45,8 @@ def critic_input_of(results: dict) -> str:
 
 def _critic_input(results: dict) -> str:
     """What the GAIL / BC-GAIL critic saw, in words."""
-    return ("the cameras (the paper)" if critic_input_of(results) == "cameras"
-            else "privileged state (beyond the paper)")
+    return {"cameras": "the cameras (the paper)", "measurements": "the policy's measurements (beyond the paper)"}.get(
+        critic_input_of(results), "privileged state (beyond the paper)")
 
 
 def _demo_protocol(results: dict) -> str:

@@ -54,6 +54,25 @@ def test_the_state_critic_reads_the_privileged_state_and_no_camera():
     assert camera.net.encoder.conv is not None and "privileged" not in camera.keys
 
 
+def test_the_measurements_critic_reads_what_the_policy_measures_and_nothing_else():
+    config = GAILConfig(dataset="x.h5", preset="fast", critic_input="measurements").resolved()
+    critic = make_critic(config, 54, 96)
+    assert critic.net.encoder.conv is None and critic.keys == ("speed", "target", "command")
+    assert critic.net.hidden[0].in_features == 9 + 2  # the 9 measurements and the action
+    b = 4
+    obs = {"cameras": np.zeros((b, 3, 54, 96, 3), np.uint8), "speed": np.ones((b, 1), np.float32),
+           "target": np.ones((b, 2), np.float32), "command": np.eye(6, dtype=np.float32)[:b]}
+    act = np.zeros((b, 2), np.float32)
+    d = critic.scores(obs, act)
+    assert not np.allclose(d, critic.scores({**obs, "speed": obs["speed"] * 8}, act))  # the speed moves D
+    ignored = {**obs, "cameras": np.full_like(obs["cameras"], 255), "privileged": np.full((b, 3), 5.0, np.float32)}
+    assert np.array_equal(d, critic.scores(ignored, act))  # the images and the privileged state do not
+    # its run needs neither the privileged state from its actors nor from its dataset
+    assert not any("privileged" in s.task_kwargs for s in actor_specs(config)[0])
+    with pytest.raises(UsageError, match="critic_input must be one of cameras, state, measurements"):
+        GAILConfig(dataset="x.h5", critic_input="lidar").resolved()
+
+
 def test_only_the_training_actors_of_a_state_critic_run_produce_the_privileged_state():
     train_specs, eval_spec = actor_specs(GAILConfig(dataset="x.h5", critic_input="state", actors=2).resolved())
     assert all(s.task_kwargs["privileged"] for s in train_specs) and "privileged" not in eval_spec.task_kwargs
