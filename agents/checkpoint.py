@@ -119,7 +119,8 @@ def policy_from_checkpoint(data: dict, device="cpu", readout: str | None = None)
                         learn_log_std=bool(cfg.get("learn_log_std", False)),
                         value_head=cfg.get("value_head", "shared"),
                         target_encoding=cfg.get("target_encoding", "linear"),
-                        readout=readout or cfg.get("readout", "mean"))
+                        readout=readout or cfg.get("readout", "mean"),
+                        measurement_embed=int(cfg.get("measurement_embed", 0)))
     net.load_state_dict(data["policy"])
     return net.to(device).eval()
 

@@ -84,7 +84,7 @@ RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_
 ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED, "critic_input": "cameras", "threads": 0, "inference_threads": 0,
                "overlap": False, "log_std_anneal": 0, "log_std_max_final": LOG_STD_UNBOUNDED, "lr_anneal": 0,
                "warp_device": "", "stop_score": 0.0, "recipe": "paper",
-               "critic_precision": "float32"}
+               "critic_precision": "float32", "measurement_embed": 0}
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
@@ -186,7 +186,7 @@ def make_actors(config: PPOConfig, specs: list[ActorSpec]) -> ActorGroup:
 def make_policy(config: PPOConfig, height, width) -> PolicyNetwork:
     policy = PolicyNetwork(height, width, config.hidden, config.log_std, learn_log_std=config.learn_log_std,
                            value_head=config.value_head, target_encoding=config.target_encoding,
-                           readout=config.readout)
+                           readout=config.readout, measurement_embed=config.measurement_embed)
     policy.bound_log_std(config.log_std_max)
     return policy
 
@@ -226,7 +226,7 @@ def init_policy(policy: PolicyNetwork, state: dict) -> list[str]:
             take[k] = v[:2]  # steer and throttle; the shared head's value row is dropped
         else:
             raise UsageError(f"the checkpoint's {k} has shape {tuple(v.shape)}, this policy's {tuple(own[k].shape)}: "
-                             "pick the matching --hidden")
+                             "pick the matching --hidden and --measurement-embed")
     policy.load_state_dict(take, strict=False)
     return sorted(k for k in own if k not in take)
 

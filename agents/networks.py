@@ -88,18 +88,26 @@ class Encoder(nn.Module):
     GAIL gradient penalty differentiates with respect to those inputs."""
 
     def __init__(self, height: int | None, width: int | None, target_encoding: str = "linear",
-                 dropout: float = 0.0, privileged: bool = False):
+                 dropout: float = 0.0, privileged: bool = False, measurement_embed: int = 0):
         super().__init__()
+        if measurement_embed < 0:
+            raise UsageError(f"measurement_embed must be >= 0 (0: the measurements join raw), got {measurement_embed}")
         self.height, self.width = height, width
         encode_target(torch.zeros(1, 2), target_encoding)  # refuses an unknown one here
         self.target_encoding = target_encoding
         self.privileged = privileged  # the privileged state joins the measurements
         n_measurements = N_MEASUREMENTS + (N_PRIVILEGED if privileged else 0)
+        # CIL's measurement module (Codevilla et al. 2018): two FC layers before the join, so that the few
+        # measurements are not a handful of inputs among the conv map's thousand
+        self.measure = None if not measurement_embed else nn.Sequential(
+            nn.Linear(n_measurements, measurement_embed), nn.LeakyReLU(),
+            nn.Linear(measurement_embed, measurement_embed), nn.LeakyReLU())
+        n_joined = measurement_embed or n_measurements
         self.keys = (() if height is None else ("cameras",)) + ("speed", "target", "command") + \
             (("privileged",) if privileged else ())
         if height is None:
             self.conv = None
-            self.n_features = n_measurements
+            self.n_features = n_joined
             return
         h, w = conv_output_size(height, width)
         if h < 1 or w < 1:
@@ -113,7 +121,7 @@ class Encoder(nn.Module):
         # channels-last (NHWC) convolutions: oneDNN's fast path on CPU, 1.8x the NCHW update
         # here (benchmarks/learner_update.py); cuDNN takes them too
         self.conv = nn.Sequential(*layers).to(memory_format=torch.channels_last)
-        self.n_features = 256 * h * w + n_measurements
+        self.n_features = 256 * h * w + n_joined
 
     def measurements(self, obs) -> torch.Tensor:
         parts = [obs["speed"] / SPEED_SCALE, encode_target(obs["target"].float(), self.target_encoding), obs["command"]]
@@ -133,6 +141,8 @@ class Encoder(nn.Module):
         return images, self.measurements(obs).float()
 
     def features(self, images, measurements) -> torch.Tensor:
+        if self.measure is not None:
+            measurements = self.measure(measurements)
         if self.conv is None:
             return measurements
         return torch.cat([self.conv(images).flatten(1), measurements], dim=-1)
@@ -160,19 +170,21 @@ def expected_clipped(mean: torch.Tensor, std: torch.Tensor, low=ACTION_LOW, high
 class PolicyNetwork(nn.Module):
     """Actor-critic: mean steer (tanh), mean throttle (sigmoid), value; log-std fixed (a buffer,
     the paper) or learned (a parameter, from `log_std`). `value_head="separate"` gives the value
-    its own hidden layer over the encoder's features (for a state-only policy: its own MLP).
+    its own hidden layer over the encoder's features (for a state-only policy: its own MLP);
+    `measurement_embed` > 0 passes the measurements through CIL's two-layer module of that width first.
     `readout`: what the deterministic policy drives (agents/options.py READOUTS)."""
 
     def __init__(self, height: int | None = 144, width: int | None = 256, hidden: int = 512,
                  log_std: tuple[float, float] = (-2.0, -3.2), learn_log_std: bool = False,
-                 value_head: str = "shared", target_encoding: str = "linear", readout: str = "mean"):
+                 value_head: str = "shared", target_encoding: str = "linear", readout: str = "mean",
+                 measurement_embed: int = 0):
         super().__init__()
         if value_head not in VALUE_HEADS:
             raise UsageError(f"value_head must be one of {', '.join(VALUE_HEADS)}, got {value_head!r}")
         if readout not in READOUTS:
             raise UsageError(f"readout must be one of {', '.join(READOUTS)}, got {readout!r}")
         self.readout = readout
-        self.encoder = Encoder(height, width, target_encoding)
+        self.encoder = Encoder(height, width, target_encoding, measurement_embed=measurement_embed)
         n = self.encoder.n_features
         self.separate_value = value_head == "separate"
         self.fc = nn.Sequential(nn.Linear(n, hidden), nn.LeakyReLU(), nn.Linear(hidden, 2 if self.separate_value else 3))

@@ -113,6 +113,11 @@ class PPOConfig:
     """Interactions over which the policy's learning rate falls linearly from --lr to 0 (CleanRL's
     anneal_lr, over its whole run: set it to --interactions); 0: constant, the paper. After them the
     policy no longer changes."""
+    measurement_embed: int = 0
+    """Width of a measurement module the policy's 9 measurements pass through (two FC layers, LeakyReLU) before
+    they join the camera features, as CIL's (Codevilla et al. 2018) and CILRS's; 0: the paper's network, the
+    measurements concatenated raw beside the conv map's 1,024 features (at the fast preset), where they move the
+    hidden layer less than the images do (docs/reproduction/ablation.md). Beyond the paper."""
     value_head: str = "separate"
     """separate: the value has its own hidden layer (PPO alone, as SB3's MLP policy); shared: one hidden layer
     with a linear value head (the paper's network, GAIL and BC-GAIL)."""
@@ -188,7 +193,7 @@ class PPOConfig:
         for name in ("actors", "interactions", "epochs", "timesteps_per_update", "minibatch_size", "hidden"):
             if getattr(self, name) < 1:
                 raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
-        for name in ("threads", "inference_threads"):
+        for name in ("threads", "inference_threads", "measurement_embed"):
             if getattr(self, name) < 0:
                 raise UsageError(f"{name} must be >= 0 (0: chosen for the cores there are), got {getattr(self, name)}")
         if self.timesteps_per_update % self.actors:

@@ -43,6 +43,33 @@ def test_any_camera_size_and_clear_error_when_too_small():
         PolicyNetwork(36, 64)
 
 
+def test_the_measurement_module_gives_the_measurements_their_own_layers_and_survives_a_checkpoint():
+    from mjdrive.agents.checkpoint import policy_from_checkpoint
+    from mjdrive.agents.learner import init_policy
+    from mjdrive.utils.errors import UsageError
+
+    torch.manual_seed(0)
+    net = PolicyNetwork(54, 96, hidden=64, measurement_embed=32)
+    assert net.encoder.n_features == 256 * 1 * 4 + 32 and net.fc[0].in_features == 1024 + 32
+    assert [m.in_features for m in net.encoder.measure if isinstance(m, torch.nn.Linear)] == [9, 32]
+    obs = fake_obs(3, 54, 96)
+    mean, _ = net(to_tensors(obs))
+    faster, _ = net(to_tensors({**obs, "speed": obs["speed"] + 3}))
+    assert not torch.allclose(mean, faster)  # the speed reaches the heads through the module
+    # a checkpoint's config names the width; one from before the option reads 0, the paper's network
+    cfg = {"hidden": 64, "log_std": [-2.0, -2.0], "measurement_embed": 32}
+    back = policy_from_checkpoint({"camera": {"height": 54, "width": 96}, "config": cfg, "policy": net.state_dict()})
+    assert torch.equal(back(to_tensors(obs))[0], net.eval()(to_tensors(obs))[0])
+    plain = PolicyNetwork(54, 96, hidden=64)
+    old = {"camera": {"height": 54, "width": 96}, "config": {"hidden": 64, "log_std": [-2.0, -2.0]},
+           "policy": plain.state_dict()}
+    assert policy_from_checkpoint(old).encoder.measure is None
+    with pytest.raises(UsageError, match="--measurement-embed"):  # a plain BC policy cannot start this one
+        init_policy(PolicyNetwork(54, 96, hidden=64, measurement_embed=32), plain.state_dict())
+    with pytest.raises(UsageError, match="measurement_embed must be >= 0"):
+        PolicyNetwork(54, 96, measurement_embed=-1)
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device here")
 def test_runs_on_cuda():
     net = PolicyNetwork(54, 96).cuda()
