@@ -120,7 +120,7 @@ class ExpertData:
                                  f"or pick the matching --preset")
         if need_privileged and "privileged" not in self.ds.keys():
             raise UsageError(f"{path} stores no privileged state (recorded by an older mjdrive), which the state critic "
-                             "reads: record it again with `mjdrive record`, or train with --critic-input cameras")
+                             "reads: record it again with `mjdrive record`, or train with --critic-input cameras or measurements")
         self.keys = [k for k in self.ds.keys() if (camera is not None or k != "cameras")
                      and (need_privileged or k != "privileged")]
         self.n = self.ds.n_samples
@@ -448,6 +448,11 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
         if encoding != config.target_encoding:
             raise UsageError(f"{config.init} reads the target with the {encoding} encoding, this run with "
                              f"{config.target_encoding}: add --target-encoding {encoding}")
+        # checked by name: at width 9 the module's output has the raw measurements' shape, and the copy would not fail
+        embed = int(init["config"].get("measurement_embed", 0))
+        if embed != config.measurement_embed:
+            raise UsageError(f"{config.init} was trained with --measurement-embed {embed}, this run with "
+                             f"{config.measurement_embed}: add --measurement-embed {embed}")
         fresh = init_policy(policy, init["policy"])
         print(f"initialised the policy from {config.init}" + (f" (new: {', '.join(fresh)})" if fresh else ""),
               flush=True)

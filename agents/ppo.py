@@ -193,9 +193,12 @@ class PPOConfig:
         for name in ("actors", "interactions", "epochs", "timesteps_per_update", "minibatch_size", "hidden"):
             if getattr(self, name) < 1:
                 raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
-        for name in ("threads", "inference_threads", "measurement_embed"):
+        for name in ("threads", "inference_threads"):
             if getattr(self, name) < 0:
                 raise UsageError(f"{name} must be >= 0 (0: chosen for the cores there are), got {getattr(self, name)}")
+        if self.measurement_embed < 0:
+            raise UsageError(f"measurement_embed must be >= 0 (0: the measurements join raw, the paper's network), "
+                             f"got {self.measurement_embed}")
         if self.timesteps_per_update % self.actors:
             raise UsageError(f"timesteps_per_update ({self.timesteps_per_update}) must be a multiple of actors "
                              f"({self.actors}): each actor collects the same number of steps")

@@ -68,6 +68,14 @@ def test_the_measurement_module_gives_the_measurements_their_own_layers_and_surv
         init_policy(PolicyNetwork(54, 96, hidden=64, measurement_embed=32), plain.state_dict())
     with pytest.raises(UsageError, match="measurement_embed must be >= 0"):
         PolicyNetwork(54, 96, measurement_embed=-1)
+    # the learner builds it from the config, which refuses a negative width before any work
+    from mjdrive.agents.learner import make_policy
+    from mjdrive.agents.ppo import PPOConfig
+
+    assert make_policy(PPOConfig(measurement_embed=16).resolved(), 54, 96).encoder.measure[0].out_features == 16
+    assert make_policy(PPOConfig().resolved(), 54, 96).encoder.measure is None
+    with pytest.raises(UsageError, match="measurement_embed must be >= 0 .0: the measurements join raw"):
+        PPOConfig(measurement_embed=-1).resolved()
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device here")

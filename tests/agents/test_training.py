@@ -238,6 +238,11 @@ def test_init_from_a_bc_checkpoint_starts_from_its_weights(tmp_path):
     encoding = _run(["train", "ppo", "--out", str(tmp_path / "p3"), "--init", str(tmp_path / "bc" / "best.pt"),
                      "--preset", "fast", "--actors", "2", "--timesteps-per-update", "100", "--interactions", "100"])
     assert encoding.returncode == 2 and "add --target-encoding linear" in encoding.stderr, encoding.stderr
+    # at width 9 the module's output has the raw measurements' shape: refused by name, not left to the copy
+    embed = _run(["train", "ppo", "--out", str(tmp_path / "p4"), "--init", str(tmp_path / "bc" / "best.pt"),
+                  "--preset", "fast", "--actors", "2", "--timesteps-per-update", "100", "--interactions", "100",
+                  "--target-encoding", "linear", "--measurement-embed", "9"])
+    assert embed.returncode == 2 and "add --measurement-embed 0" in embed.stderr, embed.stderr
     wrong = _run(["train", "ppo", "--out", str(tmp_path / "p2"), "--init", str(tmp_path / "bc" / "best.pt"),
                   "--preset", "state"])
     assert wrong.returncode == 2 and "pick the matching --preset" in wrong.stderr

@@ -246,6 +246,7 @@ def test_the_critic_input_is_a_plan_setting_that_reaches_the_learners_and_the_re
         ReproduceConfig(out=str(out), critic_input="lidar").resolved()
     assert _critic_input({}) == "the cameras (the paper)"
     assert _critic_input({"critic_input": "state"}) == "privileged state (beyond the paper)"
+    assert _critic_input({"critic_input": "measurements"}) == "the policy's measurements (beyond the paper)"
 
 
 def test_the_recipe_is_a_plan_setting_and_experiments_from_before_it_resume_on_table_one(tmp_path):
