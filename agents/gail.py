@@ -17,6 +17,7 @@ REWARD_KINDS = ("softplus", "linear", "sigmoid")
 CRITIC_BOUNDS = ("tanh", "none")
 CRITIC_ACTIONS = ("executed", "labels")
 CRITIC_INPUTS = ("cameras", "state", "measurements")
+CAMERA_FREE_CRITIC_INPUTS = ("state", "measurements")  # the critics that read no camera
 CRITIC_PRECISIONS = ("float32", "bfloat16")
 # The settings of the first version here, before the authors' recipe: every change of the issue "GAIL
 # that learns" switched off. `GAILConfig(**FIRST_VERSION)` (BCGAILConfig: also FIRST_VERSION_ALPHA)

@@ -64,7 +64,7 @@ from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
 from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint, settings_difference, write_log
 from mjdrive.agents.device import resolve_device
 from mjdrive.agents.critic import Critic
-from mjdrive.agents.gail import GAILConfig, critic_epochs_at
+from mjdrive.agents.gail import CAMERA_FREE_CRITIC_INPUTS, GAILConfig, critic_epochs_at
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.agents.ppo import (LOG_STD_UNBOUNDED, PPOConfig, frozen_tail_note, log_std_bound, lr_at,
                                 normalise_advantages, ppo_loss)
@@ -198,7 +198,7 @@ def privileged_critic(config: PPOConfig) -> bool:
 
 def camera_free_critic(config: PPOConfig) -> bool:
     """Whether the run's critic reads no camera (--critic-input state or measurements)."""
-    return getattr(config, "critic_input", "cameras") in ("state", "measurements")
+    return getattr(config, "critic_input", "cameras") in CAMERA_FREE_CRITIC_INPUTS
 
 
 def make_critic(config: GAILConfig, height, width, device="cpu") -> Critic:

@@ -22,6 +22,7 @@ import numpy as np
 
 import mjdrive.tasks
 from mjdrive.agents.checkpoint import CheckpointAgent
+from mjdrive.agents.gail import CAMERA_FREE_CRITIC_INPUTS
 from mjdrive.data.expert import Expert, ExpertConfig
 from mjdrive.sim.sensors import CameraConfig
 
@@ -152,7 +153,7 @@ def main():
     for path, agent in zip(args.checkpoints, agents):
         agent.reset()
         policy_drive = drive(env_for(agent.camera_size), agent.act, f"policy {path}")
-        state_critic = agent.camera_size is None or agent.data["config"].get("critic_input") in ("state", "measurements")
+        state_critic = agent.camera_size is None or agent.data["config"].get("critic_input") in CAMERA_FREE_CRITIC_INPUTS
         if agent.data.get("critic") and args.dataset and state_critic:
             critic = load_critic(agent.data)
             print("critic on expert states (speed > 4 m/s):")
