@@ -104,7 +104,8 @@ class ExpertData:
     """Expert (observation, action) samples for the critic and the BC loss: the whole file in
     memory when it fits in `memory_limit` bytes, else read from disk batch by batch. Actions are
     "labels" (the expert's clean action, for BC) or "executed" (what drove the car during recording,
-    noise included: what the critic compares with the policy's sampled actions)."""
+    noise included: what the critic compares with the policy's sampled actions). `camera` None: no
+    image is read (a camera-free critic without a BC term), and the file need store none."""
 
     def __init__(self, path: str, camera: dict | None, memory_limit: float = 4e9, need_executed: bool = False,
                  need_privileged: bool = False):
@@ -114,8 +115,8 @@ class ExpertData:
         have = self.ds.camera_config
         if camera is not None:
             if have is None or _as_json(have) != _as_json(camera):
-                size = None if have is None else f"{have['width']}x{have['height']}"
-                raise UsageError(f"{path} has cameras {size}, the policy reads {camera['width']}x{camera['height']}: "
+                stored = "stores no cameras" if have is None else f"has cameras {have['width']}x{have['height']}"
+                raise UsageError(f"{path} {stored}, the policy reads {camera['width']}x{camera['height']}: "
                                  f"record the dataset with --width {camera['width']} --height {camera['height']} "
                                  f"or pick the matching --preset")
         if need_privileged and "privileged" not in self.ds.keys():
@@ -132,17 +133,16 @@ class ExpertData:
                              "or compare the critic with the labels (--critic-actions labels)")
         self.memory = None
         if per_sample * self.n <= memory_limit:
-            obs, labels = self.ds.get(np.arange(self.n))
-            executed = self.ds.get(np.arange(self.n), "executed_actions")[1] if need_executed else None
-            self.memory = ({k: obs[k] for k in self.keys}, {"labels": labels, "executed": executed})
+            obs, labels = self.ds.get(np.arange(self.n), keys=self.keys)
+            executed = self.ds.get(np.arange(self.n), "executed_actions", keys=())[1] if need_executed else None
+            self.memory = (obs, {"labels": labels, "executed": executed})
 
     def take(self, idx: np.ndarray, actions: str = "labels") -> tuple[dict, np.ndarray]:
         """Samples at sorted indices, with the labels or the executed actions."""
         if self.memory is not None:
             obs, acts = self.memory
             return {k: v[idx] for k, v in obs.items()}, acts[actions][idx]
-        obs, acts = self.ds.get(idx, "actions" if actions == "labels" else "executed_actions")
-        return {k: obs[k] for k in self.keys}, acts
+        return self.ds.get(idx, "actions" if actions == "labels" else "executed_actions", keys=self.keys)
 
     def sample(self, n: int, rng: np.random.Generator, actions: str = "labels") -> tuple[dict, np.ndarray]:
         return self.take(np.sort(rng.integers(0, self.n, size=n)), actions)
@@ -400,7 +400,9 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
     bcgail = isinstance(config, BCGAILConfig)
     camera = camera_dict(config)
     height, width = (camera["height"], camera["width"]) if camera else (None, None)
-    expert = ExpertData(config.dataset, camera, need_executed=gail and config.critic_actions == "executed",
+    # GAIL's camera-free critic is the expert's only reader without BC-GAIL's BC term: then no image of it is read
+    expert_camera = camera if bcgail or not camera_free_critic(config) else None
+    expert = ExpertData(config.dataset, expert_camera, need_executed=gail and config.critic_actions == "executed",
                         need_privileged=privileged_critic(config)) if gail else None
     out = held.enter_context(atomic.exclusive(atomic.check_output_dir(config.out), "training run"))
     print(f"{config.algorithm} config: {json.dumps(_config_dict(config))}", flush=True)

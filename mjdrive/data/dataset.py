@@ -929,11 +929,15 @@ class DemoDataset:
         n_val = max(1, int(round(val_fraction * self.n_episodes))) if self.n_episodes > 1 else 0
         return self.episode_indices(np.sort(order[n_val:])), self.episode_indices(np.sort(order[:n_val]))
 
-    def get(self, indices, actions: str = "actions") -> tuple[dict, np.ndarray]:
+    def get(self, indices, actions: str = "actions", keys=None) -> tuple[dict, np.ndarray]:
         """(observations, actions) of sample indices, in sorted order (repeats kept). `actions`:
-        "actions" (the expert's labels) or "executed_actions" (what drove the car, noise included)."""
+        "actions" (the expert's labels) or "executed_actions" (what drove the car, noise included).
+        `keys`: the observations to read (default all); a reader that needs no images names the
+        others, and no image is decoded."""
         if actions not in ("actions", "executed_actions"):
             raise ValueError(f"actions must be 'actions' or 'executed_actions', got {actions!r}")
+        if keys is not None and (unknown := sorted(set(keys) - set(self.keys()))):
+            raise KeyError(f"{self.path} stores no observations {unknown}; it has {self.keys()}")
         idx = np.sort(np.asarray(indices, dtype=np.int64).reshape(-1))
         if len(idx) and (idx[0] < 0 or idx[-1] >= self.n_samples):
             raise IndexError(f"sample indices must lie in 0..{self.n_samples - 1} ({self.path} holds "
@@ -950,7 +954,7 @@ class DemoDataset:
                 self._small[name] = self._read(name, 0, self.n_samples)
             return self._small[name][idx]
 
-        return {k: read(f"observations/{k}") for k in self._layout["keys"]}, read(actions)
+        return {k: read(f"observations/{k}") for k in (self._layout["keys"] if keys is None else keys)}, read(actions)
 
     def batches(self, indices, batch_size: int = 128, shuffle: bool = True, seed: int = 0):
         """Yield (observations, actions) batches of `batch_size` over `indices`. Shuffling moves

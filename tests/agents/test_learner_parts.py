@@ -165,6 +165,12 @@ def test_expert_samples_from_disk_equal_those_from_memory(tmp_path):
     np.testing.assert_array_equal(a_act, b_act)
     with pytest.raises(ValueError, match="record the dataset with --width 96 --height 54"):
         ExpertData(tmp_path / "d.h5", {**camera, "width": 96, "height": 54})
+    # a reader without cameras (GAIL's camera-free critic) gets the measurements, and no image is decoded
+    blind = ExpertData(tmp_path / "d.h5", None)
+    assert set(blind.memory[0]) == {"speed", "target", "command"}
+    obs, _ = blind.ds.get([3, 1], keys=("speed", "target"))
+    assert set(obs) == {"speed", "target"}  # sorted, as every read
+    np.testing.assert_array_equal(obs["speed"], in_memory.memory[0]["speed"][[1, 3]])
 
 
 def test_a_run_resumes_from_another_folder_but_not_with_other_settings_or_data():

@@ -73,6 +73,24 @@ def test_the_measurements_critic_reads_what_the_policy_measures_and_nothing_else
         GAILConfig(dataset="x.h5", critic_input="lidar").resolved()
 
 
+def test_gail_with_a_camera_free_critic_reads_no_image_of_the_expert(demos, tmp_path):
+    """The critic is the expert data's only reader in GAIL, so a camera policy's GAIL with the
+    measurements critic trains from demonstrations recorded without cameras; BC-GAIL's BC term
+    reads the expert's images and refuses them, naming what to record."""
+    from mjdrive.agents.bcgail import BCGAILConfig
+    from mjdrive.data.dataset import DemoDataset
+
+    with pytest.raises(KeyError, match="no observations \\['cameras'\\]"):
+        DemoDataset(demos).get([0], keys=("cameras",))
+    base = dict(dataset=str(demos), preset="fast", critic_input="measurements", actors=1, timesteps_per_update=100,
+                minibatch_size=100, interactions=100, critic_batch=32, critic_warmup_updates=0, critic_epochs=1,
+                eval_every=0)
+    result = train(GAILConfig(out=str(tmp_path / "gail"), **base), progress=False)
+    assert result["interactions"] == 100 and (tmp_path / "gail" / "last.pt").exists()
+    with pytest.raises(UsageError, match="stores no cameras, the policy reads 96x54"):
+        train(BCGAILConfig(out=str(tmp_path / "bcgail"), **base), progress=False)
+
+
 def test_only_the_training_actors_of_a_state_critic_run_produce_the_privileged_state():
     train_specs, eval_spec = actor_specs(GAILConfig(dataset="x.h5", critic_input="state", actors=2).resolved())
     assert all(s.task_kwargs["privileged"] for s in train_specs) and "privileged" not in eval_spec.task_kwargs

@@ -199,7 +199,7 @@ def test_bad_train_inputs_are_refused_before_any_actor_starts(tmp_path, state_de
     cases = [
         (["train", "ppo", "--out", str(a_file)], "is an existing file, not a folder"),
         (["train", "gail", "--out", str(tmp_path / "g"), "--dataset", str(state_demos), "--preset", "fast"],
-         "has cameras None, the policy reads 96x54"),
+         "stores no cameras, the policy reads 96x54"),
         (["train", "bcgail", "--out", str(tmp_path / "b")], "bcgail needs --dataset"),
         (["train", "ppo", "--out", str(tmp_path / "p"), "--actors", "7"], "must be a multiple of actors"),
         (["train", "ppo", "--out", str(tmp_path / "p"), "--device", "cuda:7"], "cuda"),
