@@ -192,15 +192,16 @@ class GAILConfig(PPOConfig):
         """The recipe of an empty --recipe: the measured one for the state preset."""
         return "sb3-annealed" if self.preset == "state" else "paper"
 
-    def with_recipe(self) -> "GAILConfig":
-        """A copy with --recipe named and every field left at none set from it."""
+    def with_recipe(self, budget: int = PPOConfig.interactions) -> "GAILConfig":
+        """A copy with --recipe named and every field left at none set from it; interactions left at none
+        become the recipe's lr anneal where it has one, else `budget`."""
         name = self.recipe or self.default_recipe()
         if name not in RECIPES:
             raise UsageError(f"recipe must be one of {', '.join(RECIPES)}, got {name!r}")
         values = RECIPES[name] if self.task == "short_route" else {**RECIPES[name], **RECIPE_LONG.get(name, {})}
         out = dataclasses.replace(self, recipe=name, **{k: v for k, v in values.items() if getattr(self, k) is None})
         if out.interactions is None:  # the recipe's budget: a run past its lr anneal learns nothing more
-            out.interactions = out.lr_anneal or PPOConfig.interactions
+            out.interactions = out.lr_anneal or budget
         return out
 
     def resolved(self):

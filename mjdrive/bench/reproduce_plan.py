@@ -142,9 +142,8 @@ class ReproduceConfig:
                      preset=self.preset, actors=self.actors, interactions=self.interactions or None, seed=seed,
                      device=self.device, timesteps_per_update=self.timesteps_per_update, backend=self.backend,
                      ray_address=self.ray_address, critic_input=self.critic_input, recipe=self.recipe)
-        if not self.interactions:  # the recipe's budget where it anneals the lr over one, else the paper's curves'
-            config.interactions = config.with_recipe().lr_anneal or DEFAULT_INTERACTIONS[self.task]
-        return config.resolved()
+        # with no --interactions: the recipe's budget where it anneals the lr over one, else the paper's curves'
+        return config.with_recipe(budget=DEFAULT_INTERACTIONS[self.task]).resolved()
 
     def budget(self, method: str) -> int:
         """Interactions per run of a learner (--interactions, or its recipe's budget)."""
