@@ -8,7 +8,7 @@ import json
 import pytest
 
 from mjdrive.agents.bcgail import BCGAILConfig
-from mjdrive.agents.gail import FIRST_VERSION, FIRST_VERSION_ALPHA, GAILConfig
+from mjdrive.agents.gail import FIRST_VERSION, GAILConfig
 from mjdrive.agents.learner import train
 from mjdrive.agents.ppo import PPOConfig
 
@@ -81,21 +81,19 @@ def test_state_ppo_alone_drives_the_short_route(tmp_path):
 
 
 @pytest.mark.slow
-def test_bcgail_from_scratch_drives_the_short_route(tmp_path, fast_demos):
-    """BC-GAIL at the fast preset with Table I and the first version's critic and alpha (from 1,
-    halving every 10 updates; `FIRST_VERSION`, reachable by flags). (The authors' critic schedule
-    costs ~70 critic steps an update at this preset: the state-preset test above checks that recipe.)
-
-    As the state test above, the run depends on the CPU: on an Intel Xeon its deterministic
-    evaluation reached >= 75 / 80 within the budget; on an AMD EPYC it went 5, 25, 53, 52, ... 49,
-    to the turn. Asserted is what held on both: from below 30 to the turn."""
-    config = BCGAILConfig(out=str(tmp_path), dataset=str(fast_demos), actors=10, interactions=BCGAIL_BUDGET,
-                          **FIRST_VERSION, **FIRST_VERSION_ALPHA)
+def test_fast_bcgail_with_its_defaults_drives_the_short_route(tmp_path, fast_demos):
+    """BC-GAIL at the fast preset with every default (`--recipe paper-annealed`) and the state critic, 2 actors:
+    the cameras' learner of docs/reproduction/ablation.md. Measured on an AMD EPYC, seeds 0, 1 and 2 first drove
+    80 / 80 at FAST_BCGAIL_FIRST[seed] interactions (seed 0 at 14,400 in sessions 22 and 25, on data recorded
+    again: its evaluations 48, 48, 47, 48, 48, 80); the budget is the largest of them and the run stops at its
+    first 80. A run is deterministic on one machine, not across CPUs; this recipe was not measured on the Xeon."""
+    config = BCGAILConfig(out=str(tmp_path), dataset=str(fast_demos), preset="fast", critic_input="state", actors=2,
+                          seed=0, interactions=FAST_BCGAIL_BUDGET, eval_stochastic=False, stop_score=80)
     train(config, progress=False)
     log = _log(tmp_path)
     scores = [e["eval_score"] for e in log]
-    assert scores[0] < 30 and max(scores) >= 53, scores
-    assert log[-1]["alpha"] < log[0]["alpha"]
+    assert scores[-1] == 80 and max(scores[:-1]) < 80, scores  # it learned the turn, and stopped there
+    assert log[-1]["alpha"] == log[0]["alpha"] == 0.125  # the authors' constant alpha on the short route
 
 
 @pytest.mark.slow
@@ -125,5 +123,6 @@ STATE_BCGAIL_BUDGET = 110_400
 STATE_PPO_BUDGET = 72_000
 STATE_GAIL_BUDGET = max(STATE_GAIL_FIRST)
 STATE_GAIL_SEED = 0  # the cheapest of the three (the run stops at its first 80)
-BCGAIL_BUDGET = 24_000
+FAST_BCGAIL_FIRST = (19_200, 19_200, 26_400)  # paper-annealed, the state critic, session 21 (seed 0 again: 14,400)
+FAST_BCGAIL_BUDGET = max(FAST_BCGAIL_FIRST)
 GAIL_BUDGET = 12_000
