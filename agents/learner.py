@@ -60,6 +60,7 @@ from tqdm import tqdm
 
 from mjdrive.utils import atomic
 from mjdrive.actors.local import ActorFailure, ActorGroup, Actors, ActorSpec
+from mjdrive.agents.augment import shift_images
 from mjdrive.agents.bcgail import BCGAILConfig, alpha_at
 from mjdrive.agents.checkpoint import load_checkpoint, save_checkpoint, settings_difference, write_log
 from mjdrive.agents.device import resolve_device
@@ -84,7 +85,7 @@ RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_
 ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED, "critic_input": "cameras", "threads": 0, "inference_threads": 0,
                "overlap": False, "log_std_anneal": 0, "log_std_max_final": LOG_STD_UNBOUNDED, "lr_anneal": 0,
                "warp_device": "", "stop_score": 0.0, "recipe": "paper",
-               "critic_precision": "float32", "measurement_embed": 0}
+               "critic_precision": "float32", "measurement_embed": 0, "augment_shift": 0}
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
@@ -232,6 +233,13 @@ def init_policy(policy: PolicyNetwork, state: dict) -> list[str]:
 
 
 # -- one PPO update ------------------------------------------------------------------------------
+def augmented(obs: dict, config: PPOConfig, rng: np.random.Generator) -> dict:
+    """A minibatch's observations with --augment-shift applied to its images (none: as they are)."""
+    if not config.augment_shift or "cameras" not in obs:
+        return obs
+    return {**obs, "cameras": shift_images(obs["cameras"], config.augment_shift, rng)}
+
+
 def ppo_update(policy, optimizer, rollout, advantages, returns, config, rng, expert=None, alpha=0.0,
                bound: float | None = None) -> dict:
     """`epochs` passes over the rollout in minibatches; with `expert`, each minibatch's policy
@@ -253,7 +261,7 @@ def ppo_update(policy, optimizer, rollout, advantages, returns, config, rng, exp
         order = rng.permutation(n)
         for start in range(0, n, config.minibatch_size):
             idx = np.sort(order[start:start + config.minibatch_size])
-            obs = to_tensors(rollout.flat_obs(idx), device)
+            obs = to_tensors(augmented(rollout.flat_obs(idx), config, rng), device)
             log_prob, value = policy.log_prob_and_value(obs, actions[idx].to(device))
             surrogate, value_loss = ppo_loss(log_prob, old_lp[idx].to(device), adv[idx].to(device), value,
                                              ret[idx].to(device), config.clip, config.value_coef,
@@ -261,7 +269,8 @@ def ppo_update(policy, optimizer, rollout, advantages, returns, config, rng, exp
             policy_loss = surrogate
             if expert is not None:
                 e_obs, e_act = expert.sample(config.bc_batch, rng)
-                bc = -policy.log_prob(to_tensors(e_obs, device), torch.from_numpy(e_act).to(device)).mean()
+                bc = -policy.log_prob(to_tensors(augmented(e_obs, config, rng), device),
+                                      torch.from_numpy(e_act).to(device)).mean()
                 policy_loss = alpha * bc + (1 - alpha) * surrogate
                 stats["bc_loss"].append(bc.item())
             loss = policy_loss + value_loss

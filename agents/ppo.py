@@ -118,6 +118,12 @@ class PPOConfig:
     they join the camera features, as CIL's (Codevilla et al. 2018) and CILRS's; 0: the paper's network, the
     measurements concatenated raw beside the conv map's 1,024 features (at the fast preset), where they move the
     hidden layer less than the images do (docs/reproduction/ablation.md). Beyond the paper."""
+    augment_shift: int = 0
+    """Random-shift augmentation of the policy's images in every PPO and BC minibatch (RAD, Laskin et al. 2020;
+    DrQ, Kostrikov et al. 2021): each image padded by N pixels, its edge repeated, and cropped back at a random
+    offset, so the policy cannot key on where exactly a feature sits in the frame; the rollouts and evaluations
+    see the images as rendered. 0: none, the paper. Beyond the paper, not yet measured here (DrQ: 4 at 84x84);
+    at most a quarter of the camera's height."""
     value_head: str = "separate"
     """separate: the value has its own hidden layer (PPO alone, as SB3's MLP policy); shared: one hidden layer
     with a linear value head (the paper's network, GAIL and BC-GAIL)."""
@@ -199,6 +205,14 @@ class PPOConfig:
         if self.measurement_embed < 0:
             raise UsageError(f"measurement_embed must be >= 0 (0: the measurements join raw, the paper's network), "
                              f"got {self.measurement_embed}")
+        if self.augment_shift < 0:
+            raise UsageError(f"augment_shift must be >= 0 (0: no augmentation, the paper), got {self.augment_shift}")
+        if self.augment_shift and self.camera_size is None:
+            raise UsageError(f"augment_shift shifts the policy's images, and --preset {self.preset} has none: "
+                             "drop --augment-shift or pick --preset fast or paper")
+        if self.augment_shift and self.augment_shift > self.camera_size[1] // 4:
+            raise UsageError(f"augment_shift {self.augment_shift} would shift the {self.camera_size[1]}-pixel-high "
+                             f"images by more than a quarter of their height: at most {self.camera_size[1] // 4}")
         if self.timesteps_per_update % self.actors:
             raise UsageError(f"timesteps_per_update ({self.timesteps_per_update}) must be a multiple of actors "
                              f"({self.actors}): each actor collects the same number of steps")
