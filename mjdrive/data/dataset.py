@@ -936,14 +936,15 @@ class DemoDataset:
         others, and no image is decoded."""
         if actions not in ("actions", "executed_actions"):
             raise ValueError(f"actions must be 'actions' or 'executed_actions', got {actions!r}")
-        if keys is not None and (unknown := sorted(set(keys) - set(self.keys()))):
-            raise KeyError(f"{self.path} stores no observations {unknown}; it has {self.keys()}")
         idx = np.sort(np.asarray(indices, dtype=np.int64).reshape(-1))
         if len(idx) and (idx[0] < 0 or idx[-1] >= self.n_samples):
             raise IndexError(f"sample indices must lie in 0..{self.n_samples - 1} ({self.path} holds "
                              f"{self.n_samples} samples), got {idx[0] if idx[0] < 0 else idx[-1]}")
         if "keys" not in self._layout:
             self._layout["keys"] = self.keys()
+        stored = self._layout["keys"]
+        if keys is not None and (unknown := sorted(set(keys) - set(stored))):
+            raise KeyError(f"{self.path} stores no observations {unknown}; it has {stored}")
 
         def read(name):
             if name == "observations/cameras":
@@ -954,7 +955,7 @@ class DemoDataset:
                 self._small[name] = self._read(name, 0, self.n_samples)
             return self._small[name][idx]
 
-        return {k: read(f"observations/{k}") for k in (self._layout["keys"] if keys is None else keys)}, read(actions)
+        return {k: read(f"observations/{k}") for k in (stored if keys is None else keys)}, read(actions)
 
     def batches(self, indices, batch_size: int = 128, shuffle: bool = True, seed: int = 0):
         """Yield (observations, actions) batches of `batch_size` over `indices`. Shuffling moves
