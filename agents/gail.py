@@ -19,6 +19,7 @@ CRITIC_ACTIONS = ("executed", "labels")
 CRITIC_INPUTS = ("cameras", "state", "measurements")
 CAMERA_FREE_CRITIC_INPUTS = ("state", "measurements")  # the critics that read no camera
 CRITIC_PRECISIONS = ("float32", "bfloat16")
+EXPERT_SAMPLINGS = ("uniform", "matched")
 # The settings of the first version here, before the authors' recipe: every change of the issue "GAIL
 # that learns" switched off. `GAILConfig(**FIRST_VERSION)` (BCGAILConfig: also FIRST_VERSION_ALPHA)
 # trains exactly as that version did; the ablation adds the changes back one at a time.
@@ -162,6 +163,12 @@ class GAILConfig(PPOConfig):
     """The critic's arithmetic: float32, or bfloat16 (torch's autocast; the parameters and Adam stay float32), beyond
     the paper, for the camera critic's cost on CPUs with AVX512-BF16 and on GPUs (benchmarks/critic_step.py).
     Off by default: no run here has measured what it does to learning."""
+    critic_expert_sampling: str = "uniform"
+    """How each critic epoch draws its expert samples: uniform, a shuffled pass over them all (the authors'); matched,
+    beyond the paper, drawn so that their place on the route (dense points crossed) has the rollout's distribution
+    over 20 equal parts of the route (agents/progress.py). The training restarts crowd the policy's samples where it
+    fails; a uniform critic then marks that stretch as the policy's whoever drives it (measured here,
+    docs/reproduction/ablation.md), a matched one compares the two drives there. Needs the dataset's rewards."""
 
     def validate(self):
         super().validate()
@@ -170,7 +177,8 @@ class GAILConfig(PPOConfig):
         if self.reward not in REWARD_KINDS:
             raise UsageError(f"reward must be one of {', '.join(REWARD_KINDS)}, got {self.reward!r}")
         for name, allowed in (("critic_bound", CRITIC_BOUNDS), ("critic_actions", CRITIC_ACTIONS),
-                              ("critic_input", CRITIC_INPUTS), ("critic_precision", CRITIC_PRECISIONS)):
+                              ("critic_input", CRITIC_INPUTS), ("critic_precision", CRITIC_PRECISIONS),
+                              ("critic_expert_sampling", EXPERT_SAMPLINGS)):
             if getattr(self, name) not in allowed:
                 raise UsageError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         for name in ("critic_updates", "critic_batch", "critic_epochs", "critic_warmup_epochs",

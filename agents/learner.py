@@ -69,6 +69,7 @@ from mjdrive.agents.gail import CAMERA_FREE_CRITIC_INPUTS, GAILConfig, critic_ep
 from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.agents.ppo import (LOG_STD_UNBOUNDED, PPOConfig, frozen_tail_note, log_std_bound, lr_at,
                                 normalise_advantages, ppo_loss)
+from mjdrive.agents.progress import expert_progress, matched_expert_weights, progress_histogram, rollout_progress
 from mjdrive.agents.rollout import ReturnNormaliser, collect, collect_batched, gae, stack_obs
 from mjdrive.agents.threads import inference_threads, torch_threads, update_threads
 from mjdrive.utils.errors import MjdriveError, UsageError
@@ -85,7 +86,8 @@ RESUMABLE_CHANGES = ("interactions", "device", "backend", "ray_address", "actor_
 ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED, "critic_input": "cameras", "threads": 0, "inference_threads": 0,
                "overlap": False, "log_std_anneal": 0, "log_std_max_final": LOG_STD_UNBOUNDED, "lr_anneal": 0,
                "warp_device": "", "stop_score": 0.0, "recipe": "paper",
-               "critic_precision": "float32", "measurement_embed": 0, "augment_shift": 0}
+               "critic_precision": "float32", "measurement_embed": 0, "augment_shift": 0,
+               "critic_expert_sampling": "uniform"}
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
@@ -109,7 +111,7 @@ class ExpertData:
     image is read (a camera-free critic without a BC term), and the file need store none."""
 
     def __init__(self, path: str, camera: dict | None, memory_limit: float = 4e9, need_executed: bool = False,
-                 need_privileged: bool = False):
+                 need_privileged: bool = False, need_progress: bool = False):
         from mjdrive.data.dataset import DemoDataset
 
         self.ds = DemoDataset(path)
@@ -132,6 +134,13 @@ class ExpertData:
         if need_executed and "executed_actions" not in self.ds.f:
             raise UsageError(f"{path} stores no executed actions (recorded by an older mjdrive): record it again, "
                              "or compare the critic with the labels (--critic-actions labels)")
+        self.progress = None  # (N,) dense points crossed by each sample's step (agents/progress.py)
+        if need_progress:
+            if "rewards" not in self.ds.f:
+                raise UsageError(f"{path} stores no rewards, from which --critic-expert-sampling matched reads where "
+                                 "each sample lies on the route: record it again, or sample uniformly")
+            f = self.ds.f
+            self.progress = expert_progress(f["rewards"][:], f["episodes/start"][:], f["episodes/length"][:])
         self.memory = None
         if per_sample * self.n <= memory_limit:
             obs, labels = self.ds.get(np.arange(self.n), keys=self.keys)
@@ -287,13 +296,14 @@ def ppo_update(policy, optimizer, rollout, advantages, returns, config, rng, exp
     return {k: (float(np.mean(v)) if v else None) for k, v in stats.items()}
 
 
-def critic_batches(config: GAILConfig, update: int, n_policy: int, n_expert: int, rng) -> list:
+def critic_batches(config: GAILConfig, update: int, n_policy: int, n_expert: int, rng, expert_p=None) -> list:
     """(policy indices, expert indices) of every critic step in update `update` (0-based).
 
     The authors' schedule: `critic_epochs_at(update)` epochs, each a shuffled pass over the rollout
     in minibatches of `critic_batch` zipped with a shuffled pass over the expert samples, so an
     epoch has min(n_policy, n_expert) // critic_batch steps (incomplete minibatches dropped). With
-    `critic_updates` > 0 instead: that many steps on random batches (the first version here)."""
+    `critic_updates` > 0 instead: that many steps on random batches (the first version here). With `expert_p`
+    (--critic-expert-sampling matched), each epoch's expert samples are n_expert draws with those probabilities."""
     b = config.critic_batch
     if config.critic_updates:
         size = min(b, n_policy)
@@ -301,7 +311,8 @@ def critic_batches(config: GAILConfig, update: int, n_policy: int, n_expert: int
                 for _ in range(config.critic_updates)]
     steps = []
     for _ in range(critic_epochs_at(config, update)):
-        p, e = rng.permutation(n_policy), rng.permutation(n_expert)
+        p = rng.permutation(n_policy)
+        e = rng.permutation(n_expert) if expert_p is None else rng.choice(n_expert, size=n_expert, p=expert_p)
         steps += [(np.sort(p[i:i + b]), np.sort(e[i:i + b])) for i in range(0, min(n_policy, n_expert) - b + 1, b)]
     return steps
 
@@ -310,7 +321,11 @@ def critic_update(critic, rollout, expert, config, rng, generator, update: int) 
     """The critic's steps of this update; returns their mean losses and outputs."""
     stats = []
     actions = rollout.actions.reshape(rollout.n_steps, -1)
-    for p_idx, e_idx in critic_batches(config, update, rollout.n_steps, expert.n, rng):
+    expert_p = None
+    if config.critic_expert_sampling == "matched":
+        expert_p = matched_expert_weights(expert.progress, rollout_progress(rollout.env_rewards, rollout.dones,
+                                                                            rollout.episodes), route_points(rollout))
+    for p_idx, e_idx in critic_batches(config, update, rollout.n_steps, expert.n, rng, expert_p):
         e_obs, e_act = expert.take(e_idx, config.critic_actions)
         s = critic.update(rollout.flat_obs(p_idx), actions[p_idx], e_obs, e_act, generator)
         if not math.isfinite(s["critic_loss"]):
@@ -327,6 +342,11 @@ def critic_estimate(critic, rollout, expert, config, update: int) -> dict:
     rng = np.random.default_rng([config.seed, update, 7919])
     e_obs, e_act = expert.sample(min(rollout.n_steps, expert.n), rng, config.critic_actions)
     return critic.estimate(rollout.flat_obs(slice(None)), rollout.actions.reshape(rollout.n_steps, -1), e_obs, e_act)
+
+
+def route_points(rollout) -> int:
+    """The route's dense points, from the rollout's ended episodes (0 if none ended)."""
+    return max((e["paper_score_max"] + e["start_index"] for e in rollout.episodes), default=0)
 
 
 def start_histogram(episodes: list[dict], bins: int = 10) -> list[int]:
@@ -412,7 +432,8 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
     # GAIL's camera-free critic is the expert's only reader without BC-GAIL's BC term: then no image of it is read
     expert_camera = camera if bcgail or not camera_free_critic(config) else None
     expert = ExpertData(config.dataset, expert_camera, need_executed=gail and config.critic_actions == "executed",
-                        need_privileged=privileged_critic(config)) if gail else None
+                        need_privileged=privileged_critic(config),
+                        need_progress=gail and config.critic_expert_sampling == "matched") if gail else None
     out = held.enter_context(atomic.exclusive(atomic.check_output_dir(config.out), "training run"))
     print(f"{config.algorithm} config: {json.dumps(_config_dict(config))}", flush=True)
     if note := frozen_tail_note(config):
@@ -573,6 +594,8 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                          "alpha": alpha, **policy_std(policy),
                          "reward_mean": float(rewards.mean()), **entry,
                          "start_hist": start_histogram(rollout.episodes),
+                         "progress_hist": progress_histogram(rollout_progress(rollout.env_rewards, rollout.dones,
+                                                                              rollout.episodes), route_points(rollout)),
                          "env_s": rollout.env_time, "inference_s": rollout.inference_time,
                          "policy_s": rollout.policy_time, "update_s": t2 - t1,
                          "eval_s": t3 - t2}

@@ -38,14 +38,16 @@ def _configs() -> dict:
 
 
 def _choices() -> dict:
-    from mjdrive.agents.gail import CRITIC_ACTIONS, CRITIC_BOUNDS, CRITIC_INPUTS, CRITIC_PRECISIONS, RECIPES, REWARD_KINDS
+    from mjdrive.agents.gail import (CRITIC_ACTIONS, CRITIC_BOUNDS, CRITIC_INPUTS, CRITIC_PRECISIONS, EXPERT_SAMPLINGS,
+                                     RECIPES, REWARD_KINDS)
     from mjdrive.agents.options import READOUTS, TARGET_ENCODINGS, VALUE_HEADS
     from mjdrive.agents.ppo import ADVANTAGE_NORMS, BACKENDS, COMPLETION_RESTARTS, EVAL_PROTOCOLS, PRESETS
     from mjdrive.tasks import TASK_NAMES
 
     return {"preset": tuple(PRESETS), "eval_protocol": EVAL_PROTOCOLS, "reward": REWARD_KINDS, "task": TASK_NAMES,
             "critic_bound": CRITIC_BOUNDS, "critic_actions": CRITIC_ACTIONS,
-            "critic_input": CRITIC_INPUTS, "critic_precision": CRITIC_PRECISIONS, "target_encoding": TARGET_ENCODINGS,
+            "critic_input": CRITIC_INPUTS, "critic_precision": CRITIC_PRECISIONS,
+            "critic_expert_sampling": EXPERT_SAMPLINGS, "target_encoding": TARGET_ENCODINGS,
             "value_head": VALUE_HEADS, "advantage_norm": ADVANTAGE_NORMS,
             "restart_after_completion": COMPLETION_RESTARTS, "readout": READOUTS, "backend": BACKENDS,
             "recipe": tuple(RECIPES)}
