@@ -168,7 +168,9 @@ class GAILConfig(PPOConfig):
     beyond the paper, drawn so that their place on the route (dense points crossed) has the rollout's distribution
     over 20 equal parts of the route (agents/progress.py). The training restarts crowd the policy's samples where it
     fails; a uniform critic then marks that stretch as the policy's whoever drives it (measured here,
-    docs/reproduction/ablation.md), a matched one compares the two drives there. Needs the dataset's rewards."""
+    docs/reproduction/ablation.md), a matched one compares the two drives there. Measured there, it is not the better
+    default: on the state rung it first drove 80 / 80 sooner on 2 seeds of 3 and its final policies were worse; at the
+    fast preset (one seed) it never did. Needs the dataset's rewards."""
 
     def validate(self):
         super().validate()
