@@ -317,14 +317,16 @@ def critic_batches(config: GAILConfig, update: int, n_policy: int, n_expert: int
     return steps
 
 
-def critic_update(critic, rollout, expert, config, rng, generator, update: int) -> dict:
-    """The critic's steps of this update; returns their mean losses and outputs."""
+def critic_update(critic, rollout, expert, config, rng, generator, update: int, progress=None) -> dict:
+    """The critic's steps of this update; returns their mean losses and outputs. `progress`: the rollout's
+    rollout_progress, if the caller has it, which --critic-expert-sampling matched reads."""
     stats = []
     actions = rollout.actions.reshape(rollout.n_steps, -1)
     expert_p = None
     if config.critic_expert_sampling == "matched":
-        expert_p = matched_expert_weights(expert.progress, rollout_progress(rollout.env_rewards, rollout.dones,
-                                                                            rollout.episodes), route_points(rollout))
+        if progress is None:
+            progress = rollout_progress(rollout.env_rewards, rollout.dones, rollout.episodes)
+        expert_p = matched_expert_weights(expert.progress, progress, route_points(rollout))
     for p_idx, e_idx in critic_batches(config, update, rollout.n_steps, expert.n, rng, expert_p):
         e_obs, e_act = expert.take(e_idx, config.critic_actions)
         s = critic.update(rollout.flat_obs(p_idx), actions[p_idx], e_obs, e_act, generator)
@@ -552,9 +554,11 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                         pending = background.submit(gather, behaviour, obs)
                 t1 = time.perf_counter()
                 entry = {}
+                progress = rollout_progress(rollout.env_rewards, rollout.dones, rollout.episodes)
                 if gail:  # the critic learns first; its rewards then drive PPO
                     entry.update(critic_estimate(critic, rollout, expert, config, updates))
-                    entry.update(critic_update(critic, rollout, expert, config, rng, critic_generator, updates))
+                    entry.update(critic_update(critic, rollout, expert, config, rng, critic_generator, updates,
+                                               progress))
                     rewards = critic_rewards(critic, rollout)
                 else:
                     rewards = rollout.env_rewards
@@ -594,8 +598,7 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                          "alpha": alpha, **policy_std(policy),
                          "reward_mean": float(rewards.mean()), **entry,
                          "start_hist": start_histogram(rollout.episodes),
-                         "progress_hist": progress_histogram(rollout_progress(rollout.env_rewards, rollout.dones,
-                                                                              rollout.episodes), route_points(rollout)),
+                         "progress_hist": progress_histogram(progress, route_points(rollout)),
                          "env_s": rollout.env_time, "inference_s": rollout.inference_time,
                          "policy_s": rollout.policy_time, "update_s": t2 - t1,
                          "eval_s": t3 - t2}

@@ -45,11 +45,14 @@ def rollout_progress(rewards: np.ndarray, dones: np.ndarray, episodes: list[dict
     return out
 
 
+def route_part(progress: np.ndarray, n_points: int, bins: int) -> np.ndarray:
+    """Which of `bins` equal parts of a route of n_points each (finite) progress lies in."""
+    return np.clip((bins * progress / max(1, n_points)).astype(int), 0, bins - 1)
+
+
 def progress_histogram(progress: np.ndarray, n_points: int, bins: int = 10) -> list[int]:
     """Samples of known progress by where on the route they lie: counts in `bins` equal parts of n_points."""
-    known = progress[np.isfinite(progress)]
-    which = np.clip((bins * known / max(1, n_points)).astype(int), 0, bins - 1)
-    return np.bincount(which, minlength=bins).tolist()
+    return np.bincount(route_part(progress[np.isfinite(progress)], n_points, bins), minlength=bins).tolist()
 
 
 def matched_expert_weights(expert: np.ndarray, policy: np.ndarray, n_points: int,
@@ -58,13 +61,12 @@ def matched_expert_weights(expert: np.ndarray, policy: np.ndarray, n_points: int
     over `bins` equal parts of the route: each part gets the policy's share of it, spread evenly over the
     expert's samples there. Parts where the expert has no sample drop out (the rest is rescaled). None when
     no policy sample has a known progress, or none lies where the expert's do (then: sample uniformly)."""
-    part = lambda p: np.clip((bins * p / max(1, n_points)).astype(int), 0, bins - 1)  # noqa: E731
     known = policy[np.isfinite(policy)]
     if not len(known):
         return None
-    e_part = part(expert)
+    e_part = route_part(expert, n_points, bins)
     n_expert = np.bincount(e_part, minlength=bins)
-    share = np.bincount(part(known), minlength=bins).astype(np.float64)
+    share = np.bincount(route_part(known, n_points, bins), minlength=bins).astype(np.float64)
     share[n_expert == 0] = 0.0
     if share.sum() == 0:
         return None
