@@ -70,8 +70,9 @@ from mjdrive.agents.networks import PolicyNetwork, to_tensors
 from mjdrive.agents.ppo import (LOG_STD_UNBOUNDED, PPOConfig, frozen_tail_note, log_std_bound, lr_at,
                                 normalise_advantages, ppo_loss)
 from mjdrive.agents.progress import expert_progress, matched_expert_weights, progress_histogram, rollout_progress
-from mjdrive.agents.rollout import ReturnNormaliser, collect, collect_batched, gae, stack_obs
+from mjdrive.agents.rollout import ReturnNormaliser, collect, collect_batched, end_as_terminal, gae, stack_obs
 from mjdrive.agents.threads import inference_threads, torch_threads, update_threads
+from mjdrive.rules.infractions import AGENT_BLOCKED, InfractionConfig
 from mjdrive.utils.errors import MjdriveError, UsageError
 
 # What may differ between a run and its resumption: the budget, and where the learner runs.
@@ -87,7 +88,8 @@ ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED, "critic_input": "cameras", "thr
                "overlap": False, "log_std_anneal": 0, "log_std_max_final": LOG_STD_UNBOUNDED, "lr_anneal": 0,
                "warp_device": "", "stop_score": 0.0, "recipe": "paper",
                "critic_precision": "float32", "measurement_embed": 0, "augment_shift": 0,
-               "critic_expert_sampling": "uniform"}
+               "critic_expert_sampling": "uniform", "stall_time": 0.0, "stall_speed": 0.5}
+STALLED = ("failed: " + AGENT_BLOCKED,)  # the training episodes that --stall-time ends as terminal
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 
@@ -169,6 +171,9 @@ def actor_specs(config: PPOConfig) -> tuple[list[ActorSpec], ActorSpec]:
     restarts = dict(restart_back_off=config.restart_back_off, restart_after_completion=config.restart_after_completion)
     if privileged_critic(config):  # the state critic reads it on the rollouts; the evaluator's policy does not
         restarts["privileged"] = True
+    if config.stall_time:
+        restarts["infraction_config"] = InfractionConfig(blocked_speed=config.stall_speed,
+                                                         blocked_time=config.stall_time)
     train = [ActorSpec(config.task, config.seed * 1000 + k, dict(cams, mode="training", protocol="paper", **restarts))
              for k in range(config.actors)]
     kw = dict(cams, mode="evaluation", protocol=config.eval_protocol)
@@ -554,6 +559,8 @@ def _train(config: PPOConfig, progress: bool, held: contextlib.ExitStack) -> dic
                         pending = background.submit(gather, behaviour, obs)
                 t1 = time.perf_counter()
                 entry = {}
+                if config.stall_time:
+                    entry["stalled"] = end_as_terminal(rollout, STALLED)
                 progress = rollout_progress(rollout.env_rewards, rollout.dones, rollout.episodes)
                 if gail:  # the critic learns first; its rewards then drive PPO
                     entry.update(critic_estimate(critic, rollout, expert, config, updates))

@@ -142,6 +142,14 @@ class PPOConfig:
     restart_after_completion: str = "start"
     """Where a training episode starts after one that completed the route: start (the route start) or
     random (a random dense point, the paper's branch for one episode in ten)."""
+    stall_time: float = 0.0
+    """Training mode: a car below `stall_speed` for this many seconds is blocked, and the learner takes that
+    ending as terminal (no bootstrap), a mistake like leaving the lane, after which the actor restarts
+    before it; 0: the task's rule (CARLA's: below 0.1 m/s for 30 s, a truncation whose value is
+    bootstrapped). Beyond the paper: a GAIL policy whose reward is always positive learned to stand at the
+    turn until the route's timeout (docs/reproduction/ablation.md, session 26). Evaluations keep the task's rule."""
+    stall_speed: float = 0.5
+    """Training mode with `stall_time`: the speed, m/s, under which the car counts as standing still."""
     eval_every: int = 1
     """Updates between deterministic evaluation episodes from the route start (0: never)."""
     eval_stochastic: bool = True
@@ -248,7 +256,12 @@ class PPOConfig:
                 raise UsageError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         if self.stop_score and not self.eval_every:
             raise UsageError("--stop-score ends the run at an evaluation: set --eval-every >= 1")
-        for name in ("value_clip", "restart_back_off", "stop_score"):
+        if self.stall_time and self.backend == "warp":
+            raise UsageError("--stall-time is not built on --backend warp yet (its worlds take the task's blocking "
+                             "rule): use --backend local or ray, or --stall-time 0")
+        if self.stall_time and not self.stall_speed > 0:
+            raise UsageError(f"stall_speed must be above 0 m/s with --stall-time, got {self.stall_speed}")
+        for name in ("value_clip", "restart_back_off", "stop_score", "stall_time", "stall_speed"):
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0:
                 raise UsageError(f"{name} must be a finite number >= 0, got {v}")

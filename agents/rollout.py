@@ -184,6 +184,15 @@ def collect_batched(worlds, policy, obs: dict, n_steps: int, generator: torch.Ge
                    timing["env"], timing["inference"], policy_time=timing["policy"]), r.observation
 
 
+def end_as_terminal(rollout: Rollout, statuses: tuple) -> int:
+    """Take the truncated episodes of `rollout` that ended with one of these statuses as terminal: their
+    final state's value is no longer bootstrapped. Returns how many there were."""
+    ended = [(e["step"], e["actor"]) for e in rollout.episodes if e["status"] in statuses]
+    for t, i in ended:
+        rollout.trunc_values[t, i] = 0.0
+    return len(ended)
+
+
 def gae(rewards, values, dones, trunc_values, last_values, gamma: float, lam: float):
     """Generalised advantage estimation over (T, N) arrays. Returns (advantages, returns).
 
