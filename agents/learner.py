@@ -33,7 +33,10 @@ log.jsonl, one JSON object per update:
     E_expert[b(D)] - E_policy[b(D)] and P(D_expert > D_policy)), reward_raw_mean / reward_raw_std
     (the critic's reward on the rollout before normalisation; for PPO the task's), reward_mean (the
     reward PPO saw, after normalisation), start_hist (training episodes that ended in this rollout by
-    where they started: counts in 10 equal bins of the route, its start in the first), interactions_per_s (this update, the
+    where they started: counts in 10 equal bins of the route, its start in the first), progress_hist (the
+    rollout's samples by where they lie, in the same bins; steps of episodes still running at its end are not
+    counted), stalled (with --stall-time: the training episodes that ended standing still, taken as terminal),
+    interactions_per_s (this update, the
     whole loop) and its split: env_s, inference_s (of which policy_s in the policy's own sampling steps),
     update_s, eval_s, other_s (seconds), collect_wait_s (the
     loop's wait for its rollout: env and inference, or with --overlap what was left of collecting it beside the
