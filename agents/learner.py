@@ -91,7 +91,8 @@ ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED, "critic_input": "cameras", "thr
                "overlap": False, "log_std_anneal": 0, "log_std_max_final": LOG_STD_UNBOUNDED, "lr_anneal": 0,
                "warp_device": "", "stop_score": 0.0, "recipe": "paper",
                "critic_precision": "float32", "measurement_embed": 0, "augment_shift": 0,
-               "critic_expert_sampling": "uniform", "stall_time": 0.0, "stall_speed": 0.5}
+               "critic_expert_sampling": "uniform", "stall_time": 0.0, "stall_speed": 0.5,
+               "route_start_share": 0.0}
 STALLED = ("failed: " + AGENT_BLOCKED,)  # the training episodes that --stall-time ends as terminal
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
@@ -174,6 +175,8 @@ def actor_specs(config: PPOConfig) -> tuple[list[ActorSpec], ActorSpec]:
     restarts = dict(restart_back_off=config.restart_back_off, restart_after_completion=config.restart_after_completion)
     if privileged_critic(config):  # the state critic reads it on the rollouts; the evaluator's policy does not
         restarts["privileged"] = True
+    if config.route_start_share:
+        restarts["route_start_share"] = config.route_start_share
     if config.stall_time:
         restarts["infraction_config"] = InfractionConfig(blocked_speed=config.stall_speed,
                                                          blocked_time=config.stall_time)

@@ -142,6 +142,11 @@ class PPOConfig:
     restart_after_completion: str = "start"
     """Where a training episode starts after one that completed the route: start (the route start) or
     random (a random dense point, the paper's branch for one episode in ten)."""
+    route_start_share: float = 0.0
+    """Training mode: this share of the training episodes starts at the route start, whatever ended the one
+    before; 0: the paper's restarts alone (90% at the last infraction, so a policy that fails in the turn
+    seldom drives the approach again). Beyond the paper: a fast-preset GAIL run that trained in the turn
+    forgot the route's start (docs/reproduction/ablation.md, session 27)."""
     stall_time: float = 0.0
     """Training mode: a car below `stall_speed` for this many seconds is blocked, and the learner takes that
     ending as terminal (no bootstrap), a mistake like leaving the lane, after which the actor restarts
@@ -259,6 +264,9 @@ class PPOConfig:
         if self.stall_time and self.backend == "warp":
             raise UsageError("--stall-time is not built on --backend warp yet (its worlds take the task's blocking "
                              "rule): use --backend local or ray, or --stall-time 0")
+        if isinstance(self.route_start_share, bool) or not 0 <= self.route_start_share <= 1:
+            raise UsageError(f"route_start_share must be a share of training episodes from 0 to 1, "
+                             f"got {self.route_start_share!r}")
         if self.stall_time and not self.stall_speed > 0:
             raise UsageError(f"stall_speed must be above 0 m/s with --stall-time, got {self.stall_speed}")
         for name in ("value_clip", "restart_back_off", "stop_score", "stall_time", "stall_speed"):

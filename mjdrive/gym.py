@@ -114,7 +114,7 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
     scores (paper_score, route_completion, driving_score, with gymnasium's `_key` masks). Cameras as
     the single env's (`cameras`, `camera_size`); the empty town (docs/warp.md). In evaluation mode every
     episode starts at the route start; `mode="training"` restarts them as the tasks' training mode does
-    (`restart_back_off`, `restart_after_completion`; drawn from `reset(seed=...)`), and `privileged`
+    (`restart_back_off`, `restart_after_completion`, `route_start_share`; drawn from `reset(seed=...)`), and `privileged`
     adds the privileged state. Other task options are refused, naming the sync vectoriser that takes them."""
 
     metadata = {"autoreset_mode": _AUTORESET.NEXT_STEP if _AUTORESET else "next_step", "render_modes": []}
@@ -123,7 +123,7 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
     def __init__(self, num_envs: int = 1, task: str = "short_route", cameras: bool = True,
                  camera_size: tuple[int, int] | None = None, protocol: str = "paper", device: str | None = None,
                  mode: str = "evaluation", restart_back_off: float = 0.0, restart_after_completion: str = "start",
-                 privileged: bool = False, **unsupported):
+                 privileged: bool = False, route_start_share: float = 0.0, **unsupported):
         from mjdrive.sim.batched import import_warp
         from mjdrive.sim.sensors import CameraConfig
         from mjdrive.tasks.batched import BatchedRouteEnv
@@ -131,7 +131,7 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
         sync = "make_vec(..., vectorization_mode='sync') steps MuJoCo processes with every task option"
         if unsupported:
             raise UsageError(f"the warp vector env takes num_envs, cameras, camera_size, protocol, device, mode, "
-                             f"restart_back_off, restart_after_completion and privileged, not "
+                             f"restart_back_off, restart_after_completion, route_start_share and privileged, not "
                              f"{', '.join(sorted(unsupported))}; {sync}")
         try:
             import_warp()
@@ -143,7 +143,7 @@ class MjDriveVectorEnv(gymnasium.vector.VectorEnv):
         self.num_envs = int(num_envs)
         self.env = BatchedRouteEnv(task, self.num_envs, camera_size, protocol, device, mode=mode,
                                    restart_back_off=restart_back_off, restart_after_completion=restart_after_completion,
-                                   privileged=privileged)
+                                   privileged=privileged, route_start_share=route_start_share)
         single = {k: _space(v) for k, v in self.env.state_spec.items()}
         if camera_size:
             single = {"cameras": spaces.Box(0, 255, (3, camera_size[1], camera_size[0], 3), np.uint8), **single}

@@ -51,6 +51,13 @@ COMPLETION_RESTARTS = ("random", "start")
 TRAIN_SEED_RANGE = (0, EVAL_SEED_START)
 
 
+def check_share(share, name: str = "route_start_share") -> float:
+    """A training option's share of episodes: a number in [0, 1]."""
+    if isinstance(share, bool) or not isinstance(share, (int, float, np.floating)) or not 0 <= share <= 1:
+        raise UsageError(f"{name} must be a share of training episodes from 0 to 1, got {share!r}")
+    return float(share)
+
+
 @dataclasses.dataclass(frozen=True)
 class TaskConfig:
     """The options every task takes (`load(name, **fields)` or `load(name, config=TaskConfig(...))`)."""
@@ -68,6 +75,9 @@ class TaskConfig:
     restart_after_completion: str = "random"
     """training mode: where the episode after one that completed the route starts: random (a random dense
     point, as any non-restart) or start (the route start)."""
+    route_start_share: float = 0.0
+    """training mode: this share of the episodes starts at the route start, whatever ended the one before
+    (0: the paper's restarts alone, after which the route's start is driven by the random 10%)."""
     protocol: str = "paper"
     """paper: every infraction ends the episode; leaderboard: CARLA's rules, only route deviation,
     blocking, timeout and divergence end it."""
@@ -109,6 +119,7 @@ class TaskConfig:
         if not (isinstance(self.restart_back_off, (int, float)) and np.isfinite(self.restart_back_off)
                 and self.restart_back_off >= 0):
             raise UsageError(f"restart_back_off must be a finite number of metres >= 0, got {self.restart_back_off!r}")
+        check_share(self.route_start_share)
         if not isinstance(self.traffic, (int, np.integer)) or isinstance(self.traffic, bool) or self.traffic < 0:
             raise UsageError(f"traffic must be a number of vehicles >= 0, got {self.traffic!r}")
         if self.brake is not None and not isinstance(self.brake, bool):
@@ -190,6 +201,7 @@ def make_task_environment(route_or_fn, seed=None, config: TaskConfig = TaskConfi
     traffic = Traffic(net, config.traffic, config.signals) if config.traffic or config.signals else None
     kwargs = dict(cameras=cam, mode=config.mode, restart_back_off=config.restart_back_off,
                   restart_after_completion=config.restart_after_completion, brake=config.has_brake,
+                  route_start_share=config.route_start_share,
                   infraction_config=config.infraction_config,
                   random=seed, end_on=PROTOCOLS[config.protocol], render_xml=render_xml,
                   full_model=config.full_model, traffic=traffic,

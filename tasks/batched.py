@@ -11,7 +11,8 @@ What it covers: the paper's empty town (no traffic, no traffic lights, the defau
 fog on warp), the fixed routes (short_route, long_route), in both of the tasks' modes: evaluation
 (every episode from the route start) and training (RouteTask's restarts: where the last episode's
 mistake was, less `restart_back_off` metres, 90% of the time; after a completed route at its start
-or at random, per `restart_after_completion`; else at a random dense point, drawn from one numpy
+or at random, per `restart_after_completion`; else at a random dense point; and a share
+`route_start_share` at the route start whatever came before, drawn from one numpy
 generator seeded with `seed`). `get_state()` / `set_state()` snapshot and restore every world's
 episode exactly. docs/warp.md.
 
@@ -47,7 +48,8 @@ class BatchedRouteEnv:
 
     def __init__(self, task: str = "short_route", nworld: int = 16, camera_size: tuple[int, int] | None = None,
                  protocol: str = "paper", device: str | None = None, mode: str = "evaluation", seed: int = 0,
-                 restart_back_off: float = 0.0, restart_after_completion: str = "start", privileged: bool = False):
+                 restart_back_off: float = 0.0, restart_after_completion: str = "start", privileged: bool = False,
+                 route_start_share: float = 0.0):
         import mjdrive.tasks
         from mjdrive.sim.batched import BatchedCameras, BatchedWorlds
         from mjdrive.tasks.route_following import PROTOCOLS, TRAINING, TRUNCATIONS
@@ -64,10 +66,12 @@ class BatchedRouteEnv:
         # the task as the MuJoCo backend builds it (and checks `mode`): its model, route, rules and specs
         reference = mjdrive.tasks.load(task, seed=0, cameras=False, protocol=protocol, privileged=privileged,
                                        mode=mode, restart_back_off=restart_back_off,
-                                       restart_after_completion=restart_after_completion)
+                                       restart_after_completion=restart_after_completion,
+                                       route_start_share=route_start_share)
         rt = reference.task
         self.task_name, self.protocol, self.n, self.mode, self.privileged = task, protocol, int(nworld), mode, privileged
         self.training, self.restart_after_completion = mode == TRAINING, restart_after_completion
+        self.route_start_share = rt.route_start_share
         self.backed_off = rt.backed_off  # RouteTask's back-off, which takes arrays of dense points too
         self.reseed(seed)
         self.route, self.network = rt.route, rt.network
@@ -151,7 +155,10 @@ class BatchedRouteEnv:
         completed = (self.ended_by[index] == NO_KIND) & self.progress.done[index]
         if self.restart_after_completion == "start":
             anywhere = np.where(completed, 0, anywhere)
-        return np.where(at_mistake, self.backed_off(np.maximum(self.restart_index[index], 0)), anywhere).astype(np.int64)
+        starts = np.where(at_mistake, self.backed_off(np.maximum(self.restart_index[index], 0)), anywhere)
+        if self.route_start_share:  # no draw at 0, so the paper's restarts draw as before the option
+            starts = np.where(self.random.uniform(size=len(index)) < self.route_start_share, 0, starts)
+        return starts.astype(np.int64)
 
     def step(self, actions, observe: bool = True):
         """One control period of every world. Returns (observation, reward, terminated, truncated, ended):

@@ -28,6 +28,7 @@ from dm_control.suite import base
 from dm_env import specs
 
 from mjdrive.sim.car import Controls
+from mjdrive.tasks import check_share
 from mjdrive.sim.physics import DrivingPhysics
 from mjdrive.rules.infractions import (COLLISION_LAYOUT, COLLISIONS, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE,
                                  ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT, Infraction, InfractionConfig,
@@ -43,6 +44,7 @@ from mjdrive.utils.errors import StateError, UsageError
 EVALUATION = "evaluation"
 TRAINING = "training"
 RESTART_AT_INFRACTION = 0.9  # training mode: chance to restart where the last infraction was
+
 # Which infractions end an episode. The paper ends at every mistake; the CARLA leaderboard only
 # at route deviation, blocking and timeouts, and penalises the rest (one run gives both scores:
 # the paper score counts points up to the first infraction whatever the protocol).
@@ -76,7 +78,7 @@ class RouteTask(base.Task):
                  infraction_config: InfractionConfig = InfractionConfig(), end_on=END_ON_ANY, random=None,
                  render_xml: str | None = None, full_model: bool = False, traffic=None, lighting=None,
                  restart_back_off: float = 0.0, restart_after_completion: str = "random", name: str | None = None,
-                 town: str | None = None, privileged: bool = False):
+                 town: str | None = None, privileged: bool = False, route_start_share: float = 0.0):
         if mode not in (EVALUATION, TRAINING):
             raise UsageError(f"mode must be {EVALUATION!r} or {TRAINING!r}, got {mode!r}")
         if (route is None) == (route_fn is None):
@@ -93,6 +95,7 @@ class RouteTask(base.Task):
         self.mode = mode
         self.restart_back_off = float(restart_back_off)  # metres of route before the infraction point
         self.restart_after_completion = restart_after_completion
+        self.route_start_share = check_share(route_start_share)  # training: episodes from the route start
         self.brake = brake
         self.privileged = bool(privileged)  # the `privileged` observation (TaskConfig.privileged)
         self.infraction_config = infraction_config
@@ -142,14 +145,18 @@ class RouteTask(base.Task):
         """Place the car: at the route start in evaluation; in training where the last
         infraction happened, less `restart_back_off` metres of route (90%, on the same route), or
         at a random dense point (10%, on a newly drawn route for random_route); after a completed
-        route at the route start when `restart_after_completion` is "start"."""
+        route at the route start when `restart_after_completion` is "start". Before all that, a share
+        `route_start_share` of the training episodes starts at the route start, whatever ended the last."""
         self._bind(physics)
         completed = hasattr(self, "_ended_by") and self.status == "completed"
-        restart = (self.mode == TRAINING and self._restart_index is not None
+        # no draw at share 0, so the paper's restarts draw the same numbers as before the option
+        at_start = (self.mode == TRAINING and self.route_start_share > 0
+                    and self.random.uniform() < self.route_start_share)
+        restart = (not at_start and self.mode == TRAINING and self._restart_index is not None
                    and self.random.uniform() < RESTART_AT_INFRACTION)
         if restart:  # same route, a little before where the mistake was
             start = self.backed_off(self._restart_index)
-        elif self.mode == TRAINING and completed and self.restart_after_completion == "start":
+        elif self.mode == TRAINING and (at_start or completed and self.restart_after_completion == "start"):
             if self._route_fn is not None:
                 self._set_route(self._route_fn(self.random))
             start = 0

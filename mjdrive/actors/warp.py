@@ -21,7 +21,7 @@ import numpy as np
 from mjdrive.utils.errors import UsageError
 
 # the task options of the training actors (learner.actor_specs) that BatchedRouteEnv takes as they are
-TASK_OPTIONS = ("mode", "protocol", "restart_back_off", "restart_after_completion", "privileged")
+TASK_OPTIONS = ("mode", "protocol", "restart_back_off", "restart_after_completion", "privileged", "route_start_share")
 
 
 @dataclasses.dataclass

@@ -91,7 +91,8 @@ def add_config_arguments(parser, cls, required=("out",), choices: dict | None = 
         kind = _without_none(hints[f.name])
         default, shown = defaults.get(f.name, (f.default, None))
         shown = show_default(default) if shown is None else shown
-        help_text = docs.get(f.name, "") + (_actors_note() if f.name == "actors" else "")
+        help_text = docs.get(f.name, "").replace("%", "%%")  # argparse formats help with %
+        help_text += _actors_note() if f.name == "actors" else ""
         kw = dict(dest=f.name, help=help_text if f.name in required else f"{help_text} [default: {shown}]")
         kw.update(required=True) if f.name in required else kw.update(default=default)
         if kind is bool:

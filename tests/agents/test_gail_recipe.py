@@ -334,6 +334,7 @@ def test_train_help_lists_the_recipe_options(algorithm):
                        text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "--restart-back-off" in r.stdout and "{log,linear}" in r.stdout
+    assert "restarts alone (90% at the last" in " ".join(r.stdout.split())  # a docstring's % as written
     assert ("--critic-epochs" in r.stdout) == ("--recipe {paper,sb3-annealed,paper-annealed}" in r.stdout) == (
         algorithm != "ppo")
     bad = subprocess.run([sys.executable, "-m", "mjdrive.cli", "train", algorithm, "--out", "/tmp/x",
