@@ -75,7 +75,7 @@ from mjdrive.agents.ppo import (LOG_STD_UNBOUNDED, PPOConfig, frozen_tail_note, 
 from mjdrive.agents.progress import expert_progress, matched_expert_weights, progress_histogram, rollout_progress
 from mjdrive.agents.rollout import ReturnNormaliser, collect, collect_batched, end_as_terminal, gae, stack_obs
 from mjdrive.agents.threads import inference_threads, torch_threads, update_threads
-from mjdrive.rules.infractions import AGENT_BLOCKED, InfractionConfig
+from mjdrive.rules.infractions import AGENT_BLOCKED, InfractionConfig, failed_status
 from mjdrive.utils.errors import MjdriveError, UsageError
 
 # What may differ between a run and its resumption: the budget, and where the learner runs.
@@ -93,7 +93,7 @@ ADDED_SINCE = {"log_std_max": LOG_STD_UNBOUNDED, "critic_input": "cameras", "thr
                "critic_precision": "float32", "measurement_embed": 0, "augment_shift": 0,
                "critic_expert_sampling": "uniform", "stall_time": 0.0, "stall_speed": 0.5,
                "route_start_share": 0.0}
-STALLED = ("failed: " + AGENT_BLOCKED,)  # the training episodes that --stall-time ends as terminal
+STALLED = (failed_status(AGENT_BLOCKED),)  # the training episodes that --stall-time ends as terminal
 NAMES = {"ppo": "PPO", "gail": "GAIL", "bcgail": "BC-GAIL"}
 
 

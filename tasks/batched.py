@@ -28,7 +28,7 @@ import numpy as np
 
 from mjdrive.rules.batched import KIND_INDEX, BatchedInfractions, BatchedProgress
 from mjdrive.rules.infractions import (AGENT_BLOCKED, COLLISION_LAYOUT, KINDS, LANE_INVASION, OFF_ROAD,
-                                       PHYSICS_DIVERGENCE, ROUTE_DEVIATION, ROUTE_TIMEOUT, Infraction)
+                                       PHYSICS_DIVERGENCE, ROUTE_DEVIATION, ROUTE_TIMEOUT, Infraction, failed_status)
 from mjdrive.rules.route import RoadOption
 from mjdrive.rules.scoring import EpisodeRecord, score_episode
 from mjdrive.sim.batched import world_index
@@ -242,7 +242,7 @@ class BatchedRouteEnv:
     def status(self, i: int) -> str:
         """RouteTask.status of world i's episode."""
         if self.ended_by[i] != NO_KIND:
-            return "failed: " + KINDS[int(self.ended_by[i])]
+            return failed_status(KINDS[int(self.ended_by[i])])
         return "completed" if self.progress.done[i] else "running"
 
     def _summary(self, i: int) -> dict:

@@ -32,7 +32,7 @@ from mjdrive.tasks import check_share
 from mjdrive.sim.physics import DrivingPhysics
 from mjdrive.rules.infractions import (COLLISION_LAYOUT, COLLISIONS, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE,
                                  ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT, Infraction, InfractionConfig,
-                                 InfractionMonitor)
+                                 InfractionMonitor, failed_status)
 from mjdrive.sim.lighting import lighting as named_lighting
 from mjdrive.rules.route import ProgressTracker, RoadOption, Route
 from mjdrive.rules.scoring import EpisodeRecord
@@ -394,7 +394,7 @@ class RouteTask(base.Task):
     @property
     def status(self) -> str:
         if self._ended_by:
-            return "failed: " + self._ended_by
+            return failed_status(self._ended_by)
         return "completed" if self.tracker.done else "running"
 
 

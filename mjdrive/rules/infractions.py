@@ -31,6 +31,11 @@ KINDS = (COLLISION_LAYOUT, COLLISION_VEHICLE, RED_LIGHT, LANE_INVASION, OFF_ROAD
 COLLISIONS = (COLLISION_LAYOUT, COLLISION_VEHICLE)
 
 
+def failed_status(kind: str) -> str:
+    """The status of an episode that the infraction `kind` ended (RouteTask.status, the evaluator's reports)."""
+    return "failed: " + kind
+
+
 @dataclasses.dataclass
 class Infraction:
     kind: str
