@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from mjdrive.agents.options import READOUTS, TARGET_ENCODINGS, VALUE_HEADS
+from mjdrive.tasks import check_share
 from mjdrive.utils.errors import UsageError
 
 # The paper's Table I differs between its two routes; random routes are long, like the long one.
@@ -264,9 +265,7 @@ class PPOConfig:
         if self.stall_time and self.backend == "warp":
             raise UsageError("--stall-time is not built on --backend warp yet (its worlds take the task's blocking "
                              "rule): use --backend local or ray, or --stall-time 0")
-        if isinstance(self.route_start_share, bool) or not 0 <= self.route_start_share <= 1:
-            raise UsageError(f"route_start_share must be a share of training episodes from 0 to 1, "
-                             f"got {self.route_start_share!r}")
+        check_share(self.route_start_share)
         if self.stall_time and not self.stall_speed > 0:
             raise UsageError(f"stall_speed must be above 0 m/s with --stall-time, got {self.stall_speed}")
         for name in ("value_clip", "restart_back_off", "stop_score", "stall_time", "stall_speed"):

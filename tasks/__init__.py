@@ -53,7 +53,7 @@ TRAIN_SEED_RANGE = (0, EVAL_SEED_START)
 
 def check_share(share, name: str = "route_start_share") -> float:
     """A training option's share of episodes: a number in [0, 1]."""
-    if isinstance(share, bool) or not isinstance(share, (int, float, np.floating)) or not 0 <= share <= 1:
+    if isinstance(share, bool) or not isinstance(share, (int, float, np.integer, np.floating)) or not 0 <= share <= 1:
         raise UsageError(f"{name} must be a share of training episodes from 0 to 1, got {share!r}")
     return float(share)
 
@@ -77,7 +77,7 @@ class TaskConfig:
     point, as any non-restart) or start (the route start)."""
     route_start_share: float = 0.0
     """training mode: this share of the episodes starts at the route start, whatever ended the one before
-    (0: the paper's restarts alone, after which the route's start is driven by the random 10%)."""
+    (0: the paper's restarts alone). On a route drawn per episode (random_route), a newly drawn route."""
     protocol: str = "paper"
     """paper: every infraction ends the episode; leaderboard: CARLA's rules, only route deviation,
     blocking, timeout and divergence end it."""

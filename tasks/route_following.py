@@ -146,7 +146,8 @@ class RouteTask(base.Task):
         infraction happened, less `restart_back_off` metres of route (90%, on the same route), or
         at a random dense point (10%, on a newly drawn route for random_route); after a completed
         route at the route start when `restart_after_completion` is "start". Before all that, a share
-        `route_start_share` of the training episodes starts at the route start, whatever ended the last."""
+        `route_start_share` of the training episodes starts at the route start, whatever ended the last
+        (on a newly drawn route for random_route)."""
         self._bind(physics)
         completed = hasattr(self, "_ended_by") and self.status == "completed"
         # no draw at share 0, so the paper's restarts draw the same numbers as before the option

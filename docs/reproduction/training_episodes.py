@@ -1,7 +1,7 @@
 """How a checkpoint's stochastic policy spends its training episodes: where they start and end, how they end,
 and how much of them it stands still.
 
-    python docs/reproduction/training_episodes.py RUN/last.pt [--episodes 6] [--seed 3] [--back-off 20] [--stall-time 0]
+    python docs/reproduction/training_episodes.py RUN/last.pt [--episodes 6] [--seed 3] [--back-off 20] [--stall-time 0] [--route-start-share 0]
 
 Drives the short route in training mode (restarts 20 m before the last mistake, as `mjdrive train` does),
 with the policy sampling its actions as in a rollout, and prints one line per episode: status, start point,
@@ -31,6 +31,7 @@ def main():
     ap.add_argument("--back-off", type=float, default=20.0, help="the run's --restart-back-off (m)")
     ap.add_argument("--stall-time", type=float, default=0.0, help="the run's --stall-time (s; 0: the task's rule)")
     ap.add_argument("--stall-speed", type=float, default=0.5, help="the run's --stall-speed (m/s)")
+    ap.add_argument("--route-start-share", type=float, default=0.0, help="the run's --route-start-share")
     args = ap.parse_args()
     agent = CheckpointAgent(args.checkpoint)
     agent.stochastic, agent.generator = True, torch.Generator().manual_seed(args.seed)
@@ -38,7 +39,7 @@ def main():
     stall = (dict(infraction_config=InfractionConfig(blocked_speed=args.stall_speed, blocked_time=args.stall_time))
              if args.stall_time else {})
     env = mjdrive.tasks.load("short_route", cameras=cameras, mode="training", restart_back_off=args.back_off,
-                             seed=args.seed, **stall)
+                             route_start_share=args.route_start_share, seed=args.seed, **stall)
     ts, speeds, done = env.reset(), [], 0
     agent.reset()
     while done < args.episodes:

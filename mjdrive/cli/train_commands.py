@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from mjdrive.utils import atomic
+from mjdrive.cli.arg_types import probability
 from mjdrive.cli.config import add_config_arguments, config_from_args
 from mjdrive.cli.output import report_written
 
@@ -89,7 +90,7 @@ def add_rl_parsers(algo) -> None:
     """Add the ppo, gail and bcgail parsers under `mjdrive train`."""
     for name, cls in _configs().items():
         p = algo.add_parser(name, help=HELP[name], description=f"{HELP[name]}. {DEFAULTS[name]}")
-        add_config_arguments(p, cls, choices=_choices())
+        add_config_arguments(p, cls, choices=_choices(), types={"route_start_share": probability})
         if name in IMITATORS:
             p.add_argument("--allow-other-task", action="store_true",
                            help="learn --task from demonstrations recorded on another task (refused without it)")

@@ -25,17 +25,32 @@ def _starts_after_a_mistake(share: float, n: int = 40) -> np.ndarray:
 
 def test_a_share_of_training_episodes_starts_at_the_route_start_after_a_mistake():
     paper = _starts_after_a_mistake(0.0)
-    assert (paper == MISTAKE).mean() >= 0.75 and not (paper == 0).any()  # 90% at the mistake, the rest anywhere
-    half = _starts_after_a_mistake(0.5)
-    assert 0.25 <= (half == 0).mean() <= 0.75 and (half == MISTAKE).any()
+    # share 0 draws what the paper's restarts drew before the option: per episode one uniform (90% at the
+    # mistake), and for the rest one random dense point
+    rng = np.random.RandomState(4)
+    assert paper.tolist() == [MISTAKE if rng.uniform() < 0.9 else rng.randint(0, 79) for _ in paper]
+    quarter = _starts_after_a_mistake(0.25, n=80)
+    assert 0.12 <= (quarter == 0).mean() <= 0.4 and 0.5 <= (quarter == MISTAKE).mean() <= 0.8
     assert (_starts_after_a_mistake(1.0) == 0).all()
 
 
-def test_evaluation_episodes_ignore_the_share():
-    env = mjdrive.tasks.load("short_route", cameras=False, mode="evaluation", seed=0, route_start_share=0.0)
+def test_a_share_at_the_start_of_a_drawn_route_draws_a_new_route():
+    env = mjdrive.tasks.load("random_route", cameras=False, mode="training", seed=1, route_start_share=1.0)
+    routes = set()
+    for _ in range(4):
+        env.task._restart_index = 30
+        env.reset()
+        assert env.task.start_index == 0
+        routes.add(tuple(env.task.route.dense_s[:3].round(3)) + (round(float(env.task.route.dense_s[-1]), 3),))
+    assert len(routes) > 1
+
+
+def test_evaluation_episodes_ignore_the_share_and_draw_nothing():
+    env = mjdrive.tasks.load("short_route", cameras=False, mode="evaluation", seed=0, route_start_share=1.0)
+    state = env.task.random.get_state()[1].copy()
     env.task._restart_index = MISTAKE
     env.reset()
-    assert env.task.start_index == 0
+    assert env.task.start_index == 0 and (env.task.random.get_state()[1] == state).all()
 
 
 def test_the_learner_gives_the_share_to_its_training_actors_only():
@@ -65,6 +80,20 @@ def test_the_warp_worlds_start_the_same_share_at_the_route_start():
         env.reset(observe=False)
         return env.start_index.copy()
 
-    paper, half = starts(0.0), starts(0.5)
-    assert (paper == MISTAKE).mean() >= 0.75 and not (paper == 0).any()
-    assert 0.25 <= (half == 0).mean() <= 0.75 and (half == MISTAKE).any()
+    paper, quarter = starts(0.0), starts(0.25)
+    rng = np.random.default_rng(2)  # share 0: the draws of the paper's restarts alone, as before the option
+    rng.uniform(size=64), rng.integers(0, 79, size=64)  # the first reset's
+    at_mistake, anywhere = rng.uniform(size=64) < 0.9, rng.integers(0, 79, size=64)
+    assert (paper == np.where(at_mistake, MISTAKE, anywhere)).all()
+    assert 0.12 <= (quarter == 0).mean() <= 0.4 and 0.5 <= (quarter == MISTAKE).mean() <= 0.8
+    assert (starts(1.0) == 0).all()
+
+
+def test_the_train_command_refuses_a_share_above_one_before_any_work(tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "mjdrive.cli", "train", "gail", "--out", str(tmp_path / "run"),
+                        "--route-start-share", "1.5"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--route-start-share" in r.stderr and "between 0 and 1" in r.stderr, r.stderr
+    assert not (tmp_path / "run").exists()
