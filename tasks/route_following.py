@@ -28,7 +28,6 @@ from dm_control.suite import base
 from dm_env import specs
 
 from mjdrive.sim.car import Controls
-from mjdrive.tasks import check_share
 from mjdrive.sim.physics import DrivingPhysics
 from mjdrive.rules.infractions import (COLLISION_LAYOUT, COLLISIONS, KINDS, LANE_INVASION, OFF_ROAD, PHYSICS_DIVERGENCE,
                                  ROUTE_DEVIATION, AGENT_BLOCKED, ROUTE_TIMEOUT, Infraction, InfractionConfig,
@@ -95,7 +94,7 @@ class RouteTask(base.Task):
         self.mode = mode
         self.restart_back_off = float(restart_back_off)  # metres of route before the infraction point
         self.restart_after_completion = restart_after_completion
-        self.route_start_share = check_share(route_start_share)  # training: episodes from the route start
+        self.route_start_share = float(route_start_share)  # training: episodes from the route start (TaskConfig checks)
         self.brake = brake
         self.privileged = bool(privileged)  # the `privileged` observation (TaskConfig.privileged)
         self.infraction_config = infraction_config
