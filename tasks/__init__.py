@@ -51,10 +51,10 @@ COMPLETION_RESTARTS = ("random", "start")
 TRAIN_SEED_RANGE = (0, EVAL_SEED_START)
 
 
-def check_share(share, name: str = "route_start_share") -> float:
-    """A training option's share of episodes: a number in [0, 1]."""
+def check_share(share) -> float:
+    """`route_start_share`, a share of training episodes: a number in [0, 1]."""
     if isinstance(share, bool) or not isinstance(share, (int, float, np.integer, np.floating)) or not 0 <= share <= 1:
-        raise UsageError(f"{name} must be a share of training episodes from 0 to 1, got {share!r}")
+        raise UsageError(f"route_start_share must be a share of training episodes from 0 to 1, got {share!r}")
     return float(share)
 
 

@@ -43,7 +43,6 @@ from mjdrive.utils.errors import StateError, UsageError
 EVALUATION = "evaluation"
 TRAINING = "training"
 RESTART_AT_INFRACTION = 0.9  # training mode: chance to restart where the last infraction was
-
 # Which infractions end an episode. The paper ends at every mistake; the CARLA leaderboard only
 # at route deviation, blocking and timeouts, and penalises the rest (one run gives both scores:
 # the paper score counts points up to the first infraction whatever the protocol).
